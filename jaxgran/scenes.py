@@ -17,7 +17,11 @@ diagonal, as in the paper's Figures 1c and 3.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
+import os
+import warnings
 from typing import Sequence
 
 import jax.numpy as jnp
@@ -26,6 +30,7 @@ import numpy as np
 from ._types import Params, Scene, State, Walls
 
 __all__ = ["hex_lattice", "paper_index", "paper_number", "falling_pile", "PRESETS",
+           "relaxed_cache_dir", "relaxed_file_name",
            "PAPER_N", "bouncing_ball", "box_gas"]
 
 PAPER_N = 1562
@@ -39,6 +44,7 @@ PRESETS = {
     "b": dict(eps=0.9, eps_wall=0.9, mu=0.5, mu_wall=0.5, beta0=0.2, beta0_wall=0.2),
 }
 
+_DATA_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
 _PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(Params))
 
 
@@ -103,15 +109,16 @@ def paper_number(index: int, n: int = PAPER_N) -> int:
 
 def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float = 1e-3,
                  density: float = 2500.0, width_d: float = 20.2, delta: float = 0.01,
-                 v_rms: float = 0.05, bottom: bool = True, relaxed: bool = False,
+                 v_rms: float = 0.05, bottom: bool = False, relaxed: bool = True,
                  **param_overrides):
     """The paper's falling pile of glass spheres: ``(scene, params, state)``.
 
     Geometry: ``n`` spheres of diameter ``d`` (m) and mass density ``density``
     (kg/m^3; mass = density 4/3 pi r^3, solid spheres, q = 2/5) on
     ``hex_lattice(n, width_d * d, d, delta)``, between the walls x = 0 and
-    x = width_d d, with a floor at y = 0 if ``bottom`` (the paper removes it at
-    t = 0: pass ``bottom=False`` to start the fall), gravity (0, -9.81) m/s^2.
+    x = width_d d, gravity (0, -9.81) m/s^2, and a floor at y = 0 only if
+    ``bottom`` (default False: the scene at t = 0, when the paper removes the
+    bottom and the pile starts to fall).
 
     Parameters: ``preset`` "a" (Fig. 1a: eps = 0.96, eps_wall = 0.92, mu = 0.5,
     mu_wall = 1.0, beta0 = beta0_wall = 0.2) or "b" (Fig. 1b: eps = eps_wall =
@@ -122,18 +129,22 @@ def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float
     to zero mean and rescaled so that sqrt(<|v|^2>) = ``v_rms`` exactly (m/s, the
     paper's 0.05); zero spin, t = 0.
 
-    Note on the initial state: the paper lets the lattice relax for a time t_r
-    under elastic, smooth conditions (with the bottom in place) until the
-    density and energy profiles are stationary, and only then removes the
-    bottom and switches on dissipation and friction.  That relaxation (an
-    elastic smooth event-driven run) is not implemented yet: this function
-    returns the unrelaxed lattice with random velocities, and ``relaxed=True``
-    raises NotImplementedError.
+    Initial state (``relaxed=True``, the default): prepared as in the paper --
+    the lattice with those random velocities is relaxed with the bottom in place
+    under elastic, smooth conditions until its density and energy profiles are
+    stationary, thermostatted at ``v_rms`` (``jaxgran.relaxation.relax``: an
+    event-driven run of 50-150 ms), then t is reset to 0.  The relaxed state
+    for the default arguments ships with the package (``jaxgran/data``); any
+    other is computed once (a few seconds for the paper's pile) and cached in
+    ``relaxed_cache_dir()`` (``$JAXGRAN_CACHE``, else ``$XDG_CACHE_HOME/jaxgran``,
+    else ``~/.cache/jaxgran``).  The cache key holds n, seed, d, delta,
+    width_d, v_rms and the relaxation method's version, not the preset or the
+    density (elastic smooth dynamics of equal spheres does not depend on them).
+    The particles keep their lattice numbers (``paper_index``).
+    ``relaxed=False``: the unrelaxed lattice with the random velocities.
+    Positions and velocities are float64 NumPy values converted with
+    ``jnp.asarray`` like every builder's.
     """
-    if relaxed:
-        raise NotImplementedError(
-            "relaxed=True: the paper's elastic smooth relaxation of the initial lattice is not "
-            "implemented yet; use relaxed=False (the unrelaxed lattice with random velocities)")
     if preset not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
     bad = [k for k in param_overrides if k not in _PARAM_FIELDS]
@@ -148,9 +159,53 @@ def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float
     v = _random_velocities(n, v_rms, seed)
     walls = Walls(left=0.0, right=float(width), bottom=0.0 if bottom else None)
     scene = _spheres(n, d / 2, density, walls, (0.0, -9.81))
+    if relaxed:
+        key = dict(n=n, seed=int(seed), d=float(d), delta=float(delta), width_d=float(width_d),
+                   v_rms=float(v_rms))
+        x, v = _relaxed(key, dataclasses.replace(scene, walls=dataclasses.replace(walls, bottom=0.0)), x, v)
     params = Params(**{**PRESETS[preset], **param_overrides})
     state = State(x=jnp.asarray(x), v=jnp.asarray(v), omega=jnp.asarray(np.zeros(n)), t=0.0)
     return scene, params, state
+
+
+RELAX_VERSION = 1
+"""Version of the relaxation method; part of every cache key (bump it when ``relax`` changes)."""
+
+
+def relaxed_cache_dir() -> str:
+    """Folder of cached relaxed piles: $JAXGRAN_CACHE, else $XDG_CACHE_HOME/jaxgran, else ~/.cache/jaxgran."""
+    if os.environ.get("JAXGRAN_CACHE"):
+        return os.environ["JAXGRAN_CACHE"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxgran")
+
+
+def relaxed_file_name(key: dict) -> str:
+    """The file name of a relaxed pile: a hash of its key (see ``falling_pile``)."""
+    full = json.dumps({**key, "version": RELAX_VERSION}, sort_keys=True)
+    return f"falling_pile-{hashlib.sha256(full.encode()).hexdigest()[:16]}.npz"
+
+
+def _relaxed(key, scene, x, v):
+    """(x, v) of the relaxed pile for ``key``: shipped, cached, or computed and cached."""
+    from . import io, relaxation
+
+    name = relaxed_file_name(key)
+    for folder in (_DATA_DIR, relaxed_cache_dir()):
+        path = os.path.join(folder, name)
+        if os.path.exists(path):
+            with np.load(path, allow_pickle=False) as f:
+                meta = json.loads(str(f["__meta__"]))
+                if meta.get("key") == key and meta.get("version") == RELAX_VERSION:
+                    return f["x"], f["v"]
+    state, info = relaxation.relax(scene, State(x=x, v=v, omega=np.zeros(len(x)), t=0.0), v_rms=key["v_rms"])
+    meta = dict(key=key, version=RELAX_VERSION, info=info._asdict())
+    try:
+        with io.atomic_write(os.path.join(relaxed_cache_dir(), name)) as f:
+            np.savez(f, x=state.x, v=state.v, __meta__=np.array(json.dumps(meta)))
+    except OSError as e:  # a read-only home must not stop a simulation
+        warnings.warn(f"could not cache the relaxed pile in {relaxed_cache_dir()!r}: {e}", stacklevel=3)
+    return state.x, state.v
 
 
 def bouncing_ball(h0: float, eps: float, r: float = 0.5e-3, *, density: float = 2500.0,
