@@ -13,10 +13,16 @@ with ``"states"`` recorded: ``x`` (K+1, N, 2), ``v``, ``omega`` and ``t``.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
+from . import observables
+from .observables import _need
+
 __all__ = ["new_axes", "plot_snapshots", "plot_energy", "plot_com_height", "energies",
-           "impacts_per_ms", "snapshot_indices"]
+           "snapshot_indices", "snapshot_offsets",
+           "SnapshotLayout"]
 
 
 def new_axes(figsize=(6.0, 4.0), ncols: int = 1, **subplot_kw):
@@ -34,17 +40,28 @@ def snapshot_indices(records, times) -> list[int]:
     return [int(np.argmin(np.abs(t - float(s)))) for s in np.atleast_1d(times)]
 
 
-def impacts_per_ms(records) -> np.ndarray:
-    """Impacts per particle per ms in the interval ending at each frame, (K+1, N).
+class SnapshotLayout(NamedTuple):
+    """Where ``plot_snapshots`` draws each frame (lengths in m)."""
 
-    Frame k (time t[k]) gets the impacts of the bin [t[k-1], t[k]); frame 0 gets 0.
-    """
-    imp = _need(records, "impacts").astype(float)
-    tb = np.asarray(records["t_bins"], float)
-    if imp.shape[0] == 0:
-        return np.zeros((1, 0))
-    per_ms = imp / (np.diff(tb)[:, None] * 1e3)
-    return np.concatenate([np.zeros_like(per_ms[:1]), per_ms], axis=0)
+    frames: list      # the recorded frame nearest to each time
+    shifts: np.ndarray  # (F,): frame j is drawn shifted right by j (box width + gap)
+    left: float       # the box's side walls, or the particles' extent where one is absent
+    right: float
+    gap: float        # between frames; default 0.3 box widths
+
+
+def snapshot_offsets(records, scene, times, gap: float | None = None) -> SnapshotLayout:
+    """The layout of ``plot_snapshots(records, scene, times, gap=gap)``: draw
+    over frame j at x + shifts[j]."""
+    x = _need(records, "x")
+    r = np.asarray(scene.radius, float)
+    frames = snapshot_indices(records, times)
+    walls = scene.walls
+    left = walls.left if walls.left is not None else float(np.nanmin(x[frames][..., 0] - r))
+    right = walls.right if walls.right is not None else float(np.nanmax(x[frames][..., 0] + r))
+    width = right - left
+    gap = 0.3 * width if gap is None else gap
+    return SnapshotLayout(frames, np.arange(len(frames)) * (width + gap), left, right, gap)
 
 
 def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(), gap: float | None = None,
@@ -55,8 +72,9 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
     j (box width + ``gap``).  The nearest recorded frame to each time is used.
 
     color_by: None (one colour); ``"impacts"`` (impacts per particle per ms in
-      the recording interval before each frame, greyscale black = 0 to
-      white >= 10, like the paper's Fig. 1b; needs ``"impacts"`` recorded);
+      the recording interval before each frame, ``observables.collision_rate``;
+      greyscale black = 0 to white >= 10, like the paper's Fig. 1b; 0 at the
+      first frame; needs ``"impacts"`` recorded);
       ``"spin"`` (black clockwise, white counter-clockwise, the paper's Fig. 7a);
       ``"speed"`` (|v|); or an array of values, (N,) for all frames or
       (K+1, N) per recorded frame.
@@ -67,7 +85,7 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
     x = _need(records, "x")
     t = _need(records, "t")
     r = np.asarray(scene.radius, float)
-    frames = snapshot_indices(records, times)
+    frames, shifts, left, right, gap = snapshot_offsets(records, scene, times, gap)
     if ax is None:
         ax = new_axes(figsize=(1.6 * len(frames) + 1.5, 6.0))
     values, default_cmap, lims, label = _colours(records, color_by, x.shape[1])
@@ -75,12 +93,7 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
     vmin = lims[0] if vmin is None else vmin
     vmax = lims[1] if vmax is None else vmax
     walls = scene.walls
-    xmin_all = np.nanmin(x[frames][..., 0] - r)
-    xmax_all = np.nanmax(x[frames][..., 0] + r)
-    left = walls.left if walls.left is not None else xmin_all
-    right = walls.right if walls.right is not None else xmax_all
     width = right - left
-    gap = 0.3 * width if gap is None else gap
     ylo = np.nanmin(x[frames][..., 1] - r[None])
     yhi = np.nanmax(x[frames][..., 1] + r[None])
     if walls.bottom is not None:
@@ -90,7 +103,7 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
     pad = 0.02 * (yhi - ylo)
     mappable = None
     for j, k in enumerate(frames):
-        shift = j * (width + gap)
+        shift = shifts[j]
         xy = x[k] + np.array([shift, 0.0])
         kw = dict(widths=2 * r, heights=2 * r, angles=np.zeros_like(r), units="xy", offsets=xy,
                   offset_transform=ax.transData, linewidths=0.2, edgecolors="0.3")
@@ -185,9 +198,11 @@ def _colours(records, color_by, n):
         return None, None, (None, None), ""
     if isinstance(color_by, str):
         if color_by == "impacts":
-            return impacts_per_ms(records), "gray", (0.0, 10.0), "impacts per ms"
+            rate = observables.collision_rate(records)          # frame k shows the bin ending at t[k]
+            return (np.concatenate([np.zeros_like(rate[:1]), rate], axis=0), "gray", (0.0, 10.0),
+                    "impacts per ms")
         if color_by == "spin":
-            return np.sign(_need(records, "omega")), "gray", (-1.0, 1.0), "spin (white: counter-clockwise)"
+            return observables.spin_map(records), "gray", (-1.0, 1.0), "spin (white: counter-clockwise)"
         if color_by == "speed":
             s = np.linalg.norm(_need(records, "v"), axis=-1)
             return s, "viridis", (0.0, float(s.max()) or 1.0), "|v| (m/s)"
@@ -196,10 +211,3 @@ def _colours(records, color_by, n):
     if vals.ndim not in (1, 2) or vals.shape[-1] != n:
         raise ValueError(f"color_by array must have shape (N,) or (frames, N) with N = {n}, got {vals.shape}")
     return vals, "viridis", (float(np.nanmin(vals)), float(np.nanmax(vals))), ""
-
-
-def _need(records, key):
-    if key not in records:
-        hint = ' (record "states")' if key in ("x", "v", "omega", "t") else f' (record "{key}")'
-        raise KeyError(f"records has no {key!r}{hint}; it has {sorted(records)}")
-    return np.asarray(records[key])

@@ -32,12 +32,22 @@ def test_energies_match_the_hand_computed_sums(run):
     np.testing.assert_allclose(e["potential"], [9.81 * np.sum(m * rec["x"][k, :, 1]) for k in range(3)])
 
 
-def test_impacts_per_ms_are_assigned_to_the_frame_ending_each_bin(run):
-    _, rec = run
-    per_ms = plotting.impacts_per_ms(rec)
-    assert per_ms.shape == (3, 40)
-    np.testing.assert_array_equal(per_ms[0], 0)
-    np.testing.assert_allclose(per_ms[2], np.arange(40))   # 1 ms bins: counts are per ms
+def test_snapshot_colours_by_impacts_show_the_bin_ending_at_each_frame(run):
+    scene, rec = run
+    rec = {**rec, "impacts": np.stack([np.full(40, 3), np.arange(40)]).astype(np.int32)}
+    ax = plotting.plot_snapshots(rec, scene, [0.0, 1e-3, 2e-3], color_by="impacts")
+    disks = [c for c in ax.collections if len(c.get_offsets()) == 40]
+    np.testing.assert_array_equal(disks[0].get_array(), 0)            # no bin ends at t0
+    np.testing.assert_allclose(disks[1].get_array(), 3.0)             # 1 ms bins: counts are per ms
+    np.testing.assert_allclose(disks[2].get_array(), np.arange(40))
+
+
+def test_snapshot_offsets_place_frames_one_box_width_plus_gap_apart(run):
+    scene, rec = run
+    lay = plotting.snapshot_offsets(rec, scene, [0.0, 1e-3, 2e-3], gap=1e-3)
+    width = scene.walls.right - scene.walls.left
+    np.testing.assert_allclose(lay.shifts, [0.0, width + 1e-3, 2 * (width + 1e-3)])
+    assert lay.frames == [0, 1, 2]
 
 
 def test_snapshots_draw_every_disk_in_every_frame_and_the_walls(run):

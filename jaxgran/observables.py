@@ -1,0 +1,488 @@
+"""The paper's observables, computed from a run's records (pure NumPy).
+
+``records`` is the dict that ``jaxgran.simulate`` (contact dynamics, CD) and
+``jaxgran.ed.simulate`` (event-driven, ED) both return, or ``io.load_run``
+reads back: ``t`` (K+1,), ``x`` (K+1, N, 2), ``v`` (K+1, N, 2), ``omega``
+(K+1, N) -- states at the output times, record ``"states"``; ``t_bins``
+(K+1,) the bin edges, bin k = [t_bins[k], t_bins[k+1]); ``impacts`` (K, N),
+``impulse`` (K, N) kg m/s, ``wall_impulse`` (K, 4, 2) kg m/s per bin.
+
+Conventions: heights z are the y coordinate (m); spins are about +z,
+counter-clockwise positive (rad/s); walls are static, so velocities are
+relative to the walls.  A record that is missing raises ``MissingRecordError``
+(a ValueError, and a KeyError for dict-like use) naming the ``record=`` entry
+to pass.  Times must be output times: a time within 1e-3 of an output
+interval of one is taken as that output time; any other raises ValueError
+naming the nearest output times (no silent interpolation).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["MissingRecordError", "collision_rate", "momentum_transfer_rate", "kinetic_profile",
+           "pressure_profile", "spin_map", "velocity_change", "track", "centre_of_mass", "wall_force",
+           "Crack", "cracks", "first_crack", "frame_index", "SPIN_TOL", "PAPER_D"]
+
+SPIN_TOL = 1e-3
+"""rad/s: |omega| below this counts as no spin in ``spin_map`` (a surface speed
+of 5e-7 m/s for 1 mm beads, far below any velocity in the falling pile, and
+above float32 round-off of spins that never changed)."""
+
+PAPER_D = 1e-3
+"""m: the paper's sphere diameter, the default length unit of the layers."""
+
+_ENTRY = {"t": "states", "x": "states", "v": "states", "omega": "states", "impacts": "impacts",
+          "impulse": "impulse", "wall_impulse": "wall_impulse"}
+
+
+class MissingRecordError(ValueError, KeyError):
+    """A record an observable needs is not in the records dict."""
+
+    def __str__(self):  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+def _need(records, key) -> np.ndarray:
+    if not isinstance(records, dict):
+        raise TypeError(f"records must be a dict (as returned by simulate), got {type(records).__name__}")
+    if key not in records:
+        entry = _ENTRY.get(key)
+        how = (f'record "{entry}": pass record=(..., "{entry}") to jaxgran.simulate or jaxgran.ed.simulate'
+               if entry else "it is written by every run")
+        raise MissingRecordError(f"records has no {key!r} ({how}); it has {sorted(records)}")
+    return np.asarray(records[key])
+
+
+def _bin_widths(records) -> np.ndarray:
+    """Widths of the K bins, s."""
+    tb = _need(records, "t_bins").astype(float)
+    return np.diff(tb)
+
+
+def frame_index(records, t, what: str = "t") -> int:
+    """Index k of the output time ``t`` (s) in ``records['t']``.
+
+    A time within 1e-3 of an output interval of t[k] is taken as t[k]; any
+    other time raises ValueError naming the nearest output times.
+    """
+    return _index(_need(records, "t").astype(float), t, what)
+
+
+def _index(grid, t, what="t") -> int:
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(float(t)):
+        raise ValueError(f"{what} must be a finite time in s, got {t!r}")
+    t = float(t)
+    if grid.size == 0:
+        raise ValueError(f"{what} = {t!r} s: the records hold no output times")
+    k = int(np.argmin(np.abs(grid - t)))
+    spacing = float(np.min(np.diff(grid))) if grid.size > 1 else 1.0
+    if abs(grid[k] - t) > 1e-3 * spacing:
+        near = grid[max(k - 1, 0):k + 2]
+        raise ValueError(f"{what} = {t!r} s is not an output time of the records; the nearest are "
+                         f"{', '.join(f'{s:.6g}' for s in near)} s (output times run from {grid[0]:.6g} to "
+                         f"{grid[-1]:.6g} s)")
+    return k
+
+
+def _masses(scene, n) -> np.ndarray:
+    m = np.asarray(scene.mass, float)
+    if m.shape != (n,):
+        raise ValueError(f"scene has {m.shape[0] if m.ndim else 0} particles but the records have {n}")
+    return m
+
+
+def _g_norm(scene) -> float:
+    g = float(np.linalg.norm(np.asarray(scene.gravity, float)))
+    if not g > 0:
+        raise ValueError(f"scene.gravity = {scene.gravity!r}: the weight unit needs a non-zero gravity")
+    return g
+
+
+def collision_rate(records) -> np.ndarray:
+    """N_c: collisions per particle per millisecond in each bin, (K, N), 1/ms.
+
+    What counts depends on the engine.  ED (``jaxgran.ed.simulate``): every
+    collision, pair and wall alike (a pair collision counts for both
+    partners).  CD (``jaxgran.simulate``): *impacts*, contacts that close with
+    an approach speed above 2 |g| dt; a lasting contact carries impulse every
+    step but is never counted.  In a dilute flow the two agree; in a dense pile
+    they do not measure the same thing -- ED resolves a lasting contact into
+    many small collisions (the more, the stiffer the packing), CD into none --
+    so compare the engines with ``momentum_transfer_rate`` instead.
+    Needs record "impacts".
+    """
+    imp = _need(records, "impacts").astype(float)
+    widths = _bin_widths(records)
+    if imp.shape[0] != widths.shape[0]:
+        raise ValueError(f"impacts has {imp.shape[0]} bins but t_bins has {widths.shape[0]}")
+    return imp / (widths[:, None] * 1e3)
+
+
+def momentum_transfer_rate(records, scene) -> np.ndarray:
+    """Normal momentum received per unit time, in units of the particle's weight, (K, N).
+
+    ``sum |dP_n| over bin k / (width_k m_i |g|)``, dimensionless: a sphere
+    resting alone on a floor gets 1; in a resting column each particle gets the
+    sum of the normal force magnitudes on it over its own weight.
+
+    This is the quantity to compare between CD and ED: the count of collisions
+    is a property of the engine (ED splits a lasting contact into a burst of
+    collisions whose number depends on the restitution and the TC model, CD
+    carries it as one contact without impacts), but the normal momentum that
+    passes through a particle per unit time is the mean normal force on it, a
+    physical quantity that both engines must reproduce (it transmits the
+    weight of the pile and the wall friction).  It is also what the paper's
+    pressure pp (eq. 4) sums.  Needs record "impulse".
+    """
+    imp = _need(records, "impulse").astype(float)
+    widths = _bin_widths(records)
+    if imp.shape[0] != widths.shape[0]:
+        raise ValueError(f"impulse has {imp.shape[0]} bins but t_bins has {widths.shape[0]}")
+    m = _masses(scene, imp.shape[1])
+    return imp / (widths[:, None] * m[None, :] * _g_norm(scene))
+
+
+def _layers(z, dz, z0, z1, what="dz"):
+    """Edges (L+1,) from z0 (default min z) covering [z0, z1) (default: up to max z)."""
+    if not (isinstance(dz, (int, float, np.integer, np.floating)) and math.isfinite(dz) and dz > 0):
+        raise ValueError(f"{what} must be a layer thickness > 0 m, got {dz!r}")
+    z = z[np.isfinite(z)]
+    if z.size == 0 and (z0 is None or z1 is None):
+        raise ValueError("no finite particle heights to place the layers")
+    z0 = float(np.min(z)) if z0 is None else float(z0)
+    if z1 is None:
+        n_layers = int(np.floor((float(np.max(z)) - z0) / dz)) + 1 if z.size else 1
+    else:
+        if not z1 > z0:
+            raise ValueError(f"z1 = {z1!r} m must lie above z0 = {z0!r} m")
+        n_layers = int(np.ceil((float(z1) - z0) / dz - 1e-9))
+    return z0 + dz * np.arange(max(n_layers, 1) + 1)
+
+
+def _layer_of(z, edges):
+    """Layer index of each height, -1 outside the edges."""
+    dz = edges[1] - edges[0]
+    k = np.floor((z - edges[0]) / dz)
+    ok = np.isfinite(k) & (k >= 0) & (k < len(edges) - 1)
+    return np.where(ok, k, -1).astype(np.int64)
+
+
+def kinetic_profile(records, t, dz: float = 2e-3, z0: float | None = None, z1: float | None = None):
+    """The paper's K(z) (Fig. 5) at the output time ``t``: ``(z_edges, K, count)``.
+
+    K in layer [z, z + dz) is the mean of |v|^2 (m^2/s^2) over the particles
+    whose centre lies in it, mass disregarded, velocities relative to the
+    walls (not to the centre of mass), as in the paper.  Layers start at
+    ``z0`` (m; default: the lowest centre at t) and reach up to the highest
+    centre (or cover [z0, z1) if ``z1`` is given).  Returns z_edges (L+1,) m,
+    K (L,) m^2/s^2 -- NaN in an empty layer -- and count (L,) int, the
+    particles per layer.  Needs record "states".
+    """
+    k = frame_index(records, t)
+    x = _need(records, "x")[k].astype(float)
+    v = _need(records, "v")[k].astype(float)
+    edges = _layers(x[:, 1], dz, z0, z1)
+    lay = _layer_of(x[:, 1], edges)
+    ok = lay >= 0
+    n_layers = len(edges) - 1
+    count = np.bincount(lay[ok], minlength=n_layers)
+    s = np.bincount(lay[ok], weights=np.sum(v[ok] ** 2, axis=1), minlength=n_layers)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        kin = np.where(count > 0, s / np.maximum(count, 1), np.nan)
+    return edges, kin, count
+
+
+def pressure_profile(records, t, window: float = 5e-3, dz: float | None = None, z0: float | None = None,
+                     d: float | None = None, *, scene=None, z1: float | None = None):
+    """The paper's particle pressure pp(z, t) (eq. 4, Fig. 6): ``(z_edges, pp)``.
+
+    pp in layer [z, z + dz) is the sum of |dP_n| (kg m/s) received by the
+    particles of that layer over the bins of [t, t + window); each bin's
+    impulse is assigned to the layer of the particle's centre at that bin's
+    start, so states are needed at every bin edge (they are, when "states"
+    and "impulse" are recorded together).  ``window`` (s, the paper's 5 ms)
+    must be a whole number of bins from the bin edge ``t``.
+
+    dz defaults to sqrt(3) d, two rows of the paper's lattice, with d the
+    diameter: ``d`` if given, else 2 max(radius) of ``scene`` if given, else
+    the paper's 1e-3 m.  Layers start at ``z0`` (default: the lowest centre
+    over the window) and reach up to the highest (or cover [z0, z1)).
+    Returns z_edges (L+1,) m and pp (L,) kg m/s (0 in an empty layer).
+    Needs records "states" and "impulse".
+    """
+    tb = _need(records, "t_bins").astype(float)
+    imp = _need(records, "impulse").astype(float)
+    x = _need(records, "x")
+    if x.shape[0] != tb.shape[0]:
+        raise ValueError(f"states at {x.shape[0]} times but {tb.shape[0]} bin edges: pp needs the state at "
+                         "every bin start")
+    if not (isinstance(window, (int, float, np.integer, np.floating)) and window > 0):
+        raise ValueError(f"window must be a duration > 0 s, got {window!r}")
+    k0 = _index(tb, t, "t")
+    k1 = _index(tb, float(tb[k0]) + float(window), "t + window")
+    if k1 <= k0:
+        raise ValueError(f"window = {window!r} s covers no bin")
+    if not np.isclose(tb[k1] - tb[k0], window, rtol=1e-6, atol=0):
+        raise ValueError(f"window = {window!r} s is not a whole number of bins from t = {t!r} s")
+    if d is None:
+        d = 2 * float(np.max(np.asarray(scene.radius, float))) if scene is not None else PAPER_D
+    dz = math.sqrt(3) * d if dz is None else dz
+    z = x[k0:k1, :, 1].astype(float)                      # (m, N): heights at each bin start
+    edges = _layers(z.ravel(), dz, z0, z1)
+    lay = _layer_of(z, edges)
+    ok = lay >= 0
+    pp = np.bincount(lay[ok], weights=imp[k0:k1][ok], minlength=len(edges) - 1)
+    return edges, pp
+
+
+def _spin_sign(omega, tol):
+    if not tol >= 0:
+        raise ValueError(f"tol must be >= 0 rad/s, got {tol!r}")
+    return np.where(np.abs(omega) < tol, 0, np.sign(omega)).astype(np.int8)
+
+
+def spin_map(records, t=None, tol: float = SPIN_TOL) -> np.ndarray:
+    """Sense of rotation at the output time ``t`` (N,), int: +1 counter-clockwise,
+    -1 clockwise, 0 where |omega| < ``tol`` rad/s (default ``SPIN_TOL``).
+    ``t=None`` gives every output time, (K+1, N).  Needs record "states"."""
+    w = _need(records, "omega").astype(float)
+    if t is None:
+        return _spin_sign(w, tol)
+    return _spin_sign(w[frame_index(records, t)], tol)
+
+
+def velocity_change(records, scene, t, delta: float = 1e-3) -> np.ndarray:
+    """Velocity change by collisions over [t, t + delta], (N, 2), m/s.
+
+    dv = v(t + delta) - v(t) - g delta with g = ``scene.gravity``: the free
+    flight part removed, so a particle that met nothing has dv = 0.  For
+    gravity (0, -9.81) this is the paper's dv_x = v_x(t + dt) - v_x(t) and
+    dv_z = v_z(t + dt) - v_z(t) + 9.81 dt (Fig. 7b, dt = 1 ms).  Both t and
+    t + delta must be output times.  Needs record "states".
+    """
+    v = _need(records, "v").astype(float)
+    if not (isinstance(delta, (int, float, np.integer, np.floating)) and delta > 0):
+        raise ValueError(f"delta must be a duration > 0 s, got {delta!r}")
+    k0 = frame_index(records, t)
+    tt = _need(records, "t").astype(float)
+    k1 = frame_index(records, tt[k0] + delta, "t + delta")
+    g = np.asarray(scene.gravity, float)
+    return v[k1] - v[k0] - g * (tt[k1] - tt[k0])
+
+
+def _indices(particles, n):
+    p = np.atleast_1d(np.asarray(particles))
+    if p.ndim != 1 or not np.issubdtype(p.dtype, np.integer):
+        raise TypeError(f"particles must be integer array indices, got {particles!r}")
+    if p.size and (p.min() < 0 or p.max() >= n):
+        raise ValueError(f"particles must be indices in 0..{n - 1}, got {particles!r}")
+    return p
+
+
+def track(records, scene, particles) -> dict:
+    """Time series of single particles (the paper's Figs. 2 and 3).
+
+    ``particles``: array indices (the paper's #k is index k - 1,
+    ``jaxgran.scenes.paper_index``).  Returns ``t`` (K+1,) s, ``z`` (K+1, P)
+    m, ``v_z`` (K+1, P) m/s, ``omega`` (K+1, P) rad/s (counter-clockwise
+    positive) and ``omega_r`` (K+1, P) m/s, the paper's surface velocity:
+
+      omega_r = -omega r.
+
+    Why the minus: the point of a sphere that touches the right wall is
+    x + (r, 0); its velocity is v + omega e_z x (r, 0) = v + (0, omega r), so
+    its vertical velocity is v_z + omega r.  It is at rest on the wall (the
+    paper's sticking, "V_z = omega r") when v_z = -omega r.  The paper also
+    says negative omega r means counter-clockwise: both hold for -omega r in
+    our convention.  (At the left wall the contact point moves at
+    v_z - omega r; the paper's ``omega r`` is defined for its particle #371 at
+    the right wall.)  Needs record "states".
+    """
+    x = _need(records, "x").astype(float)
+    v = _need(records, "v").astype(float)
+    w = _need(records, "omega").astype(float)
+    p = _indices(particles, x.shape[1])
+    r = np.asarray(scene.radius, float)
+    if r.shape != (x.shape[1],):
+        raise ValueError(f"scene has {r.shape[0] if r.ndim else 0} particles but the records have {x.shape[1]}")
+    return {"t": _need(records, "t").astype(float), "z": x[:, p, 1], "v_z": v[:, p, 1], "omega": w[:, p],
+            "omega_r": -w[:, p] * r[p]}
+
+
+def centre_of_mass(records, scene) -> dict:
+    """Mass-weighted centre of mass: ``t`` (K+1,) s, ``z`` (K+1,) m, ``v_z``
+    (K+1,) m/s (vertical = y).  Needs record "states"."""
+    x = _need(records, "x").astype(float)
+    v = _need(records, "v").astype(float)
+    m = _masses(scene, x.shape[1])
+    return {"t": _need(records, "t").astype(float), "z": x[..., 1] @ m / m.sum(), "v_z": v[..., 1] @ m / m.sum()}
+
+
+def wall_force(records) -> np.ndarray:
+    """Mean force of the particles on each wall per bin, (K, 4, 2), N:
+    ``wall_impulse / bin width``, walls ordered left, right, bottom, top (0 for
+    an absent wall).  The left wall is pushed towards -x, so its x force is
+    <= 0.  Needs record "wall_impulse"."""
+    wi = _need(records, "wall_impulse").astype(float)
+    widths = _bin_widths(records)
+    if wi.shape[0] != widths.shape[0]:
+        raise ValueError(f"wall_impulse has {wi.shape[0]} bins but t_bins has {widths.shape[0]}")
+    return wi / widths[:, None, None]
+
+
+# --------------------------------------------------------------------------------------- cracks
+
+
+class Crack(NamedTuple):
+    """A crack across the pile at one output time (lengths in m).
+
+    t: output time, s; z: height of the opening, midway between
+    ``z_low_top`` (the highest top surface, y + r, of the piece below) and
+    ``z_high_bottom`` (the lowest bottom surface, y - r, of the piece above);
+    for an inclined crack z_low_top may exceed z_high_bottom.  opening: the
+    smallest surface distance between a particle below and one above.
+    n_below, n_above: the particles in the two large pieces it separates.
+    """
+
+    t: float
+    z: float
+    z_low_top: float
+    z_high_bottom: float
+    opening: float
+    n_below: int
+    n_above: int
+
+
+def _close_pairs(x, r, cutoff):
+    """Pairs (i, j), i < j, whose surface gap |x_i - x_j| - r_i - r_j is < cutoff.
+
+    Cell list of side 2 max(r) + cutoff; half the 3x3 stencil, all vectorised.
+    """
+    n = len(x)
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    side = 2 * float(r.max()) + cutoff
+    c = np.floor((x - x.min(axis=0)) / side).astype(np.int64) + 1   # >= 1: neighbours never wrap
+    ncol = int(c[:, 0].max()) + 2
+    key = c[:, 1] * ncol + c[:, 0]
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    ii, jj = [], []
+    for dx, dy in ((0, 0), (1, 0), (-1, 1), (0, 1), (1, 1)):
+        nk = key + dy * ncol + dx
+        lo = np.searchsorted(skey, nk, "left")
+        cnt = np.searchsorted(skey, nk, "right") - lo
+        i = np.repeat(np.arange(n), cnt)
+        pos = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        j = order[np.repeat(lo, cnt) + pos]
+        if (dx, dy) == (0, 0):
+            keep = i < j
+            i, j = i[keep], j[keep]
+        ii.append(i)
+        jj.append(j)
+    i, j = np.concatenate(ii), np.concatenate(jj)
+    i, j = np.minimum(i, j), np.maximum(i, j)
+    gap = np.linalg.norm(x[i] - x[j], axis=1) - r[i] - r[j]
+    keep = gap < cutoff
+    return i[keep], j[keep]
+
+
+def _components(n, i, j):
+    """Connected-component labels (N,) by min-label propagation with pointer jumping."""
+    lab = np.arange(n)
+    while True:
+        m = np.minimum(lab[i], lab[j])
+        new = lab.copy()
+        np.minimum.at(new, i, m)
+        np.minimum.at(new, j, m)
+        new = new[new]            # labels are node ids whose own label is no larger
+        if np.array_equal(new, lab):
+            return lab
+        lab = new
+
+
+def _min_gap(xa, ra, xb, rb, chunk=512):
+    best = np.inf
+    for s in range(0, len(xa), chunk):
+        dist = np.linalg.norm(xa[s:s + chunk, None, :] - xb[None, :, :], axis=-1)
+        best = min(best, float(np.min(dist - ra[s:s + chunk, None] - rb[None, :])))
+    return best
+
+
+def _default_min_size(scene, x, d):
+    w = scene.walls
+    if w.left is not None and w.right is not None:
+        width = float(w.right) - float(w.left)
+    else:
+        width = float(np.nanmax(x[..., 0]) - np.nanmin(x[..., 0])) + d
+    return max(2, int(width // d))
+
+
+def _cracks_at(t, x, r, d, gap, min_size):
+    ok = np.all(np.isfinite(x), axis=1)
+    idx = np.flatnonzero(ok)
+    xs, rs = x[idx], r[idx]
+    i, j = _close_pairs(xs, rs, gap * d)
+    lab = _components(len(idx), i, j)
+    sizes = np.bincount(lab, minlength=len(idx))
+    big = np.flatnonzero(sizes >= min_size)
+    if len(big) < 2:
+        return []
+    heights = np.array([xs[lab == b, 1].mean() for b in big])
+    big = big[np.argsort(heights)]
+    out = []
+    for lo, hi in zip(big[:-1], big[1:]):
+        a, b = lab == lo, lab == hi
+        top = float(np.max(xs[a, 1] + rs[a]))
+        bottom = float(np.min(xs[b, 1] - rs[b]))
+        out.append(Crack(t=float(t), z=0.5 * (top + bottom), z_low_top=top, z_high_bottom=bottom,
+                         opening=_min_gap(xs[a], rs[a], xs[b], rs[b]), n_below=int(a.sum()),
+                         n_above=int(b.sum())))
+    return out
+
+
+def cracks(records, scene, t=None, gap: float = 0.1, min_size: int | None = None) -> list:
+    """Cracks that split the pile, at the output time ``t`` (None: every output time).
+
+    Definition: link two particles when their surface gap is below
+    ``gap`` d (d = 2 max radius; walls are not linked).  The pile has a crack
+    when this graph has two or more *large* connected pieces, each of at least
+    ``min_size`` particles (default: one full row of the channel,
+    floor(width / d), width from the side walls); smaller clusters -- the
+    fluidised top, loose particles -- are ignored.  The large pieces are
+    ordered by their mean centre height and each boundary between consecutive
+    ones is one ``Crack`` (see its fields).  Returns a list of ``Crack``
+    ordered by time, then height.  Needs record "states" (positions only).
+    """
+    x_all = _need(records, "x").astype(float)
+    tt = _need(records, "t").astype(float)
+    r = np.asarray(scene.radius, float)
+    if r.shape != (x_all.shape[1],):
+        raise ValueError(f"scene has {r.shape[0] if r.ndim else 0} particles but the records have "
+                         f"{x_all.shape[1]}")
+    if not (isinstance(gap, (int, float, np.integer, np.floating)) and gap > 0):
+        raise ValueError(f"gap must be > 0 (a fraction of the diameter), got {gap!r}")
+    d = 2 * float(r.max())
+    if min_size is None:
+        min_size = _default_min_size(scene, x_all, d)
+    elif isinstance(min_size, bool) or not isinstance(min_size, (int, np.integer)) or min_size < 1:
+        raise ValueError(f"min_size must be an int >= 1, got {min_size!r}")
+    frames = range(len(tt)) if t is None else [frame_index(records, t)]
+    out = []
+    for k in frames:
+        out.extend(_cracks_at(tt[k], x_all[k], r, d, gap, int(min_size)))
+    return out
+
+
+def first_crack(records, scene, **kw):
+    """The earliest crack (the lowest, if several open at once), or None;
+    keyword arguments as for ``cracks`` (t excepted)."""
+    if "t" in kw:
+        raise TypeError("first_crack scans every output time: do not pass t")
+    found = cracks(records, scene, **kw)
+    return found[0] if found else None
