@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["MissingRecordError", "collision_rate", "momentum_transfer_rate", "kinetic_profile",
+__all__ = ["MissingRecordError", "collision_rate", "recent_collision_rate", "momentum_transfer_rate", "kinetic_profile",
            "pressure_profile", "spin_map", "velocity_change", "track", "centre_of_mass", "wall_force",
            "Crack", "cracks", "first_crack", "frame_index", "SPIN_TOL", "PAPER_D"]
 
@@ -121,6 +121,23 @@ def collision_rate(records) -> np.ndarray:
     if imp.shape[0] != widths.shape[0]:
         raise ValueError(f"impacts has {imp.shape[0]} bins but t_bins has {widths.shape[0]}")
     return imp / (widths[:, None] * 1e3)
+
+
+def recent_collision_rate(records, t, window: float = 1e-3) -> np.ndarray:
+    """N_c over the ``window`` (s) before the output time ``t``, (N,), 1/ms:
+    collisions in [t - window, t) per ms (as ``collision_rate``), the paper's
+    "collisions during the last millisecond" (Fig. 1b).  Near the start of the
+    run the window is cut to [t_bins[0], t); at t_bins[0] itself it is 0.
+    t - window must be a bin edge.  Needs record "impacts"."""
+    imp = _need(records, "impacts").astype(float)
+    tb = _need(records, "t_bins").astype(float)
+    if not (isinstance(window, (int, float, np.integer, np.floating)) and window > 0):
+        raise ValueError(f"window must be a duration > 0 s, got {window!r}")
+    k1 = _index(tb, t, "t")
+    k0 = 0 if tb[k1] - window < tb[0] + 1e-3 * window else _index(tb, tb[k1] - window, "t - window")
+    if k1 == k0:
+        return np.zeros(imp.shape[1])
+    return imp[k0:k1].sum(axis=0) / ((tb[k1] - tb[k0]) * 1e3)
 
 
 def momentum_transfer_rate(records, scene) -> np.ndarray:
