@@ -48,6 +48,14 @@ def test_collision_rate_is_counts_per_particle_per_millisecond_of_each_bin():
     np.testing.assert_allclose(ob.collision_rate(rec), [[2, 0, 5], [0.5, 0.5, 0]])
 
 
+def test_recent_collision_rate_sums_the_bins_of_the_last_window():
+    tb = 0.5e-3 * np.arange(4)                                 # bins of 0.5 ms
+    rec = {"t_bins": tb, "impacts": np.array([[1, 0], [2, 0], [3, 4]], np.int32)}
+    np.testing.assert_allclose(ob.recent_collision_rate(rec, 1.5e-3, window=1e-3), [5, 4])   # (2 + 3) / 1 ms
+    np.testing.assert_allclose(ob.recent_collision_rate(rec, 0.5e-3, window=1e-3), [2, 0])   # cut at t0
+    np.testing.assert_allclose(ob.recent_collision_rate(rec, 0.0), [0, 0])
+
+
 def test_momentum_transfer_rate_is_impulse_per_time_over_each_particles_weight():
     tb = np.array([0.0, 1e-3, 3e-3])
     m = np.array([1e-6, 2e-6])
