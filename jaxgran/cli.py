@@ -3,9 +3,11 @@
     jaxgran demo [--out DIR] [--t-end S] [--dt S] [--sweeps K] [--n N]
                  [--preset a|b] [--seed S] [--every S] [--x64] [--quiet]
 
-Subcommands planned: ``paper`` (the paper's figures) and ``crosscheck`` (CD
-against the event-driven engine); each is one ``_add_<name>`` + ``_run_<name>``
-pair registered in ``_COMMANDS``.
+    jaxgran paper (--figure K ... | --all) [--preset a|b] [--engine cd|ed] [--out DIR] ...
+    jaxgran crosscheck [--preset a|b] [--seeds K] [--out DIR] ...
+
+Each command is one ``_add_<name>`` + ``_run_<name>`` pair registered in
+``_COMMANDS``; the work itself lives in the library (``jaxgran.paper``).
 """
 
 from __future__ import annotations
@@ -135,7 +137,116 @@ def _run_demo(args, parser):
     return 0
 
 
-_COMMANDS = (_add_demo,)   # later: _add_paper, _add_crosscheck
+def _add_run_options(p, *, engine: bool):
+    """Options shared by ``paper`` and ``crosscheck``: the pile and the engines' settings."""
+    p.add_argument("--preset", choices=("a", "b"), default="b",
+                   help="the paper's parameter set: (a) eps 0.96, eps_w 0.92, mu 0.5, mu_w 1.0; "
+                        "(b) eps = eps_w = 0.9, mu = mu_w = 0.5; beta0 = beta0_w = 0.2 in both")
+    if engine:
+        p.add_argument("--engine", choices=("cd", "ed"), default="ed",
+                       help="cd: contact dynamics (jaxgran.simulate); ed: event-driven (jaxgran.ed)")
+    p.add_argument("--out", metavar="DIR", default="jaxgran-out", help="output directory (created if missing)")
+    p.add_argument("--n", metavar="N", type=_positive(int, "--n"), default=1562,
+                   help="number of spheres (the paper: 1562; others are relaxed once and cached)")
+    p.add_argument("--t-end", metavar="S", type=_positive(float, "--t-end"), default=0.1,
+                   help="simulated time after the bottom is removed, s (a whole number of ms)")
+    p.add_argument("--dt", metavar="S", type=_positive(float, "--dt"), default=1e-5,
+                   help="CD time step, s (must divide 1 ms)")
+    p.add_argument("--sweeps", metavar="K", type=_positive(int, "--sweeps"), default=20,
+                   help="CD Gauss-Seidel sweeps per step")
+    p.add_argument("--tc", metavar="S", type=float, default=1e-5,
+                   help="ED TC-model duration, s (0 switches the model off)")
+    p.add_argument("--x64", action="store_true", help="CD in float64 (default float32)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary lines")
+
+
+def _add_paper(sub):
+    p = sub.add_parser(
+        "paper", help="the paper's Figures 1-7 (PNG and the data behind each)",
+        description=(
+            "Run the paper's falling pile (1562 spheres relaxed as in the paper, bottom removed at t = 0) "
+            "with one engine and write its Figures 1-7 as DIR/figure<K>-<preset>-<engine>.png, the data "
+            "behind each as .npz beside it, and the whole run as DIR/run-<preset>-<engine>.npz "
+            "(jaxgran.io.load_run). Figures: 1 snapshots coloured by collisions per ms; 2 V_z and omega r "
+            "of #371 with -g t; 3 omega of #371, #390, #409, #428; 4 their collisions per ms (log-lin); "
+            "5 K(z) at several times; 6 pp(z) at several times (log-lin); 7 spin map and velocity-change "
+            "lines. Wall time on 2 CPU cores: ED a few seconds, CD a few minutes."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--figure", metavar="K", type=int, nargs="+", choices=range(1, 8),
+                       help="figure number(s), 1..7")
+    which.add_argument("--all", action="store_true", help="all seven figures")
+    _add_run_options(p, engine=True)
+    p.add_argument("--seed", metavar="S", type=int, default=0, help="seed of the initial velocities")
+    p.set_defaults(func=_run_paper)
+    return p
+
+
+def _add_crosscheck(sub):
+    p = sub.add_parser(
+        "crosscheck", help="run CD and ED on the same piles and report their agreement",
+        description=(
+            "Run both engines on the relaxed piles of seeds 0..K-1 and write DIR/crosscheck-<preset>.md "
+            "(a table: centre-of-mass height and velocity, side-wall impulse, K(z) and pp(z) distances, "
+            "momentum-transfer rates, first crack time and height; with, for scale, the same distances "
+            "between ED runs of two seeds), DIR/crosscheck-<preset>.png (overlay plots) and "
+            "DIR/crosscheck-<preset>.npz. Each CD run of the paper's pile takes a few minutes on 2 cores."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=2,
+                   help="number of initial conditions (seeds 0..K-1)")
+    _add_run_options(p, engine=False)
+    p.set_defaults(func=_run_crosscheck)
+    return p
+
+
+def _check_run_options(args, parser):
+    if _whole(1e-3, args.dt) is None:
+        parser.error(f"--dt {args.dt} s must divide the 1 ms output interval")
+    if _whole(args.t_end, 1e-3) is None:
+        parser.error(f"--t-end {args.t_end} s must be a whole number of milliseconds")
+    if not (math.isfinite(args.tc) and args.tc >= 0):
+        parser.error(f"--tc must be a number of seconds >= 0, got {args.tc}")
+    if args.x64:
+        import jax
+        jax.config.update("jax_enable_x64", True)
+
+
+def _run_paper(args, parser):
+    _check_run_options(args, parser)
+    from . import figures, io, paper
+
+    numbers = sorted(figures.FIGURES) if args.all else sorted(set(args.figure))
+    try:
+        scene, params, final, rec, meta = paper.run(
+            args.preset, args.engine, n=args.n, seed=args.seed, t_end=args.t_end, every=1e-3, dt=args.dt,
+            sweeps=args.sweeps, tc=args.tc, progress=not args.quiet)
+    except ValueError as e:
+        parser.error(str(e))
+    meta["command"] = "paper"
+    paths = [io.save_run(os.path.join(args.out, f"run-{args.preset}-{args.engine}.npz"), final, rec, meta)]
+    paths += paper.write_figures(rec, scene, args.preset, args.engine, args.out, numbers, meta)
+    print("\n".join(paths))
+    if not args.quiet:
+        print(f"paper: preset ({args.preset}), {args.engine.upper()}, {args.n} spheres, 0-{args.t_end:g} s "
+              f"in {meta['wall_seconds']:.1f} s; figures {', '.join(map(str, numbers))}")
+    return 0
+
+
+def _run_crosscheck(args, parser):
+    _check_run_options(args, parser)
+    from . import paper
+
+    log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
+    try:
+        res = paper.crosscheck(args.preset, args.seeds, args.out, n=args.n, t_end=args.t_end, dt=args.dt,
+                               sweeps=args.sweeps, tc=args.tc, progress=not args.quiet, log=log)
+    except ValueError as e:
+        parser.error(str(e))
+    print("\n".join(res["paths"]))
+    return 0
+
+
+_COMMANDS = (_add_demo, _add_paper, _add_crosscheck)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -153,7 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     # 'jaxgran --help' explains every option of every command, not only the command names
     parser.epilog = "\n".join(
         [f"---- jaxgran {name} ----\n{sp.format_help()}" for name, sp in subparsers.items()]
-        + ["commands planned: paper (the paper's figures), crosscheck (CD against the event-driven engine)"])
+        )
     return parser
 
 

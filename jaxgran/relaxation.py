@@ -15,13 +15,17 @@ elastic gas is what event-driven dynamics does exactly):
   energy heats the pile from 0.05 to about 0.068 m/s and excites a slow
   breathing mode of the column (period about 40 ms) that an elastic system
   never damps;
-* stationarity: over windows of ``window`` (10 ms) the mean number of particles
-  and the mean |v|^2 in layers of ``dz`` (2 mm, the paper's K(z) layers) are
-  compared with the previous window; the run stops after the first two
-  consecutive windows in which the number profile changed by less than
-  ``tol_density`` (L1 norm over layers, relative to N) and the |v|^2 profile
-  by less than ``tol_energy`` (L1, relative), and after at least ``t_min``.
-  Not stationary by ``t_max``: ``RuntimeError`` saying so.
+* stationarity: over windows of ``window`` (10 ms) the mean number of
+  particles per layer of ``dz`` (2 mm, the paper's K(z) layers) and the share
+  of the kinetic energy per layer are compared with the previous window; the
+  run stops after the first two consecutive windows in which the number
+  profile changed by less than ``tol_density`` (L1 norm over layers, relative
+  to N; default 0.3/sqrt(N), about three times the window-to-window noise of
+  a stationary pile, measured 0.002-0.004 for N = 1562 and 0.01-0.03 for
+  N = 120) and the energy shares by less than ``tol_energy`` (L1 norm; 0.1,
+  against a noise of 0.04-0.08 at any N), and after at least ``t_min``.
+  Not stationary by ``t_max``: ``RuntimeError`` saying so.  The paper's pile
+  becomes stationary after 0.1-0.15 s (1.4 million collisions, seconds).
 
 The result is deterministic: the same input state gives the same relaxed
 state, bit for bit, on the same machine and numba build.
@@ -47,12 +51,12 @@ class RelaxInfo(NamedTuple):
     t_relax: float            # s, the relaxation time t_r reached
     v_rms_before_last_rescale: float  # m/s
     density_change: float     # last window's relative L1 change of the number profile
-    energy_change: float      # last window's relative L1 change of the |v|^2 profile
+    energy_change: float      # last window's L1 change of the kinetic-energy shares per layer
     n_collisions: int         # pair + wall collisions during the relaxation
 
 
 def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1e-3,
-          window: float = 10e-3, dz: float = 2e-3, tol_density: float = 0.01, tol_energy: float = 0.1,
+          window: float = 10e-3, dz: float = 2e-3, tol_density: float | None = None, tol_energy: float = 0.1,
           t_min: float = 0.05, t_max: float = 0.5, progress: bool = False):
     """Relax ``state`` in ``scene`` elastically and smoothly, thermostatted at ``v_rms`` (m/s).
 
@@ -63,6 +67,9 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
     """
     from . import ed  # numba is loaded only when a relaxation actually runs
 
+    n = np.shape(state.x)[0]
+    if tol_density is None:
+        tol_density = 0.3 / math.sqrt(n)
     for name, val in (("v_rms", v_rms), ("segment", segment), ("window", window), ("dz", dz),
                       ("tol_density", tol_density), ("tol_energy", tol_energy), ("t_max", t_max)):
         if isinstance(val, bool) or not isinstance(val, (int, float, np.floating, np.integer)) \
@@ -77,7 +84,6 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
     v = np.asarray(state.v, dtype=float)
     if not np.any(v):
         raise ValueError("relax needs random velocities to thermalise; state.v is all zero")
-    n = x.shape[0]
     st = State(x=x, v=v * (v_rms / _rms(v)), omega=np.zeros(n), t=0.0)
 
     lo = float(np.min(x[:, 1])) - dz
@@ -97,11 +103,12 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
         if k % per_window:
             continue
         c = np.sum(counts, axis=0)
-        prof = (c / per_window, np.sum(energies, axis=0) / np.maximum(c, 1))
+        e = np.sum(energies, axis=0)
+        prof = (c / per_window, e / e.sum())
         counts, energies = [], []
         if prev is not None:
             d_change = float(np.abs(prof[0] - prev[0]).sum() / n)
-            e_change = float(np.abs(prof[1] - prev[1]).sum() / max(np.abs(prof[1]).sum(), 1e-300))
+            e_change = float(np.abs(prof[1] - prev[1]).sum())
             streak = streak + 1 if (d_change < tol_density and e_change < tol_energy) else 0
         prev = prof
         if progress:

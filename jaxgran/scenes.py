@@ -198,7 +198,8 @@ def _relaxed(key, scene, x, v):
                 meta = json.loads(str(f["__meta__"]))
                 if meta.get("key") == key and meta.get("version") == RELAX_VERSION:
                     return f["x"], f["v"]
-    state, info = relaxation.relax(scene, State(x=x, v=v, omega=np.zeros(len(x)), t=0.0), v_rms=key["v_rms"])
+    state, info = relaxation.relax(scene, State(x=x, v=v, omega=np.zeros(len(x)), t=0.0), v_rms=key["v_rms"],
+                                  progress=True)
     meta = dict(key=key, version=RELAX_VERSION, info=info._asdict())
     try:
         with io.atomic_write(os.path.join(relaxed_cache_dir(), name)) as f:
