@@ -48,7 +48,8 @@ def paper_scene(n=PAPER_N, v_rms=0.05, delta=0.01, bottom=True, seed=0, **overri
     """(scene, params, state): the paper's pile, preset (b), via ``jaxgran.scenes.falling_pile``:
     n spheres (same 20.2 d channel, more or fewer rows), lattice constant d (1 + delta),
     seeded velocities of rms ``v_rms``, a floor at y = 0 if ``bottom``."""
-    return falling_pile("b", n=n, seed=seed, delta=delta, v_rms=v_rms, bottom=bottom, **overrides)
+    return falling_pile("b", n=n, seed=seed, delta=delta, v_rms=v_rms, bottom=bottom, relaxed=False,
+                        **overrides)
 
 
 def column(width, rows):

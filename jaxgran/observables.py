@@ -25,7 +25,8 @@ import numpy as np
 
 __all__ = ["MissingRecordError", "collision_rate", "recent_collision_rate", "momentum_transfer_rate", "kinetic_profile",
            "pressure_profile", "spin_map", "velocity_change", "track", "centre_of_mass", "wall_force",
-           "Crack", "cracks", "first_crack", "frame_index", "SPIN_TOL", "PAPER_D"]
+           "Crack", "cracks", "first_crack", "frame_index", "SPIN_TOL", "PAPER_D",
+           "wall_slip", "stick_episodes", "spin_alternation"]
 
 SPIN_TOL = 1e-3
 """rad/s: |omega| below this counts as no spin in ``spin_map`` (a surface speed
@@ -329,6 +330,95 @@ def track(records, scene, particles) -> dict:
         raise ValueError(f"scene has {r.shape[0] if r.ndim else 0} particles but the records have {x.shape[1]}")
     return {"t": _need(records, "t").astype(float), "z": x[:, p, 1], "v_z": v[:, p, 1], "omega": w[:, p],
             "omega_r": -w[:, p] * r[p]}
+
+
+def wall_slip(records, scene, particle: int, wall: str = "right", touch: float = 0.05) -> dict:
+    """Slip of one particle's surface on a side wall (the paper's stick-slip, Fig. 2).
+
+    ``particle``: array index.  Returns ``t`` (K+1,) s, ``slip`` (K+1,) m/s,
+    the vertical velocity of the particle's point nearest to the wall
+    (right wall: v_z + omega r; left wall: v_z - omega r, omega counter-clockwise
+    positive; see ``track``), and ``touching`` (K+1,) bool: the surface is
+    within ``touch`` diameters of the wall.  Needs record "states".
+    """
+    if wall not in ("left", "right"):
+        raise ValueError(f"wall must be 'left' or 'right', got {wall!r}")
+    pos = getattr(scene.walls, wall)
+    if pos is None:
+        raise ValueError(f"the scene has no {wall} wall")
+    if not touch >= 0:
+        raise ValueError(f"touch must be >= 0 diameters, got {touch!r}")
+    tr = track(records, scene, [particle])
+    x = _need(records, "x").astype(float)[:, particle, 0]
+    r = float(np.asarray(scene.radius, float)[particle])
+    side = 1.0 if wall == "right" else -1.0
+    gap = side * (float(pos) - x) - r
+    return {"t": tr["t"], "slip": tr["v_z"][:, 0] + side * tr["omega"][:, 0] * r,
+            "touching": gap < touch * 2 * r}
+
+
+def stick_episodes(records, scene, particle: int, wall: str = "right", rel: float = 0.1, abs_tol: float = 0.01,
+                   touch: float = 0.05, min_frames: int = 2) -> list:
+    """Episodes in which a particle sticks to a side wall: a list of ``(t_start, t_end)`` in s.
+
+    Sticking (the paper's "V_z = omega r", the contact point at rest on the
+    wall) at an output time: the particle touches the wall (``wall_slip``) and
+    |slip| <= ``rel`` |v_z| + ``abs_tol`` (m/s).  An episode is a run of at
+    least ``min_frames`` consecutive such output times; it spans from the first
+    to the last of them.  Needs record "states".
+    """
+    if not (rel >= 0 and abs_tol >= 0):
+        raise ValueError(f"rel and abs_tol must be >= 0, got {rel!r}, {abs_tol!r}")
+    if isinstance(min_frames, bool) or not isinstance(min_frames, (int, np.integer)) or min_frames < 1:
+        raise ValueError(f"min_frames must be an int >= 1, got {min_frames!r}")
+    ws = wall_slip(records, scene, particle, wall, touch)
+    vz = _need(records, "v").astype(float)[:, particle, 1]
+    stick = ws["touching"] & (np.abs(ws["slip"]) <= rel * np.abs(vz) + abs_tol)
+    t, out, k = ws["t"], [], 0
+    while k < len(stick):
+        if stick[k]:
+            j = k
+            while j + 1 < len(stick) and stick[j + 1]:
+                j += 1
+            if j - k + 1 >= min_frames:
+                out.append((float(t[k]), float(t[j])))
+            k = j + 1
+        else:
+            k += 1
+    return out
+
+
+def spin_alternation(records, scene, t, *, gap: float = 0.05, min_rate: float | None = None,
+                     window: float = 1e-3, tol: float = SPIN_TOL):
+    """How often touching neighbours spin in opposite senses at output time ``t``.
+
+    Over the pairs whose surface gap is below ``gap`` diameters and which both
+    spin (|omega| >= ``tol``), returns ``(fraction, n_pairs)``: the fraction
+    with opposite spins.  Spins uncorrelated between neighbours give 0.5;
+    frictional coupling (meshing gears) pushes it towards 1, the paper's
+    alternating spins along lines of strong pressure.  With ``min_rate``
+    (collisions per ms), only pairs of which both particles had at least that
+    many collisions per ms over the last ``window`` count (needs record
+    "impacts" too); ``fraction`` is NaN when no pair qualifies.  Needs record
+    "states".
+    """
+    k = frame_index(records, t)
+    x = _need(records, "x").astype(float)[k]
+    r = np.asarray(scene.radius, float)
+    if r.shape != (x.shape[0],):
+        raise ValueError(f"scene has {r.shape[0] if r.ndim else 0} particles but the records have {x.shape[0]}")
+    if not gap >= 0:
+        raise ValueError(f"gap must be >= 0 diameters, got {gap!r}")
+    spin = spin_map(records, t, tol)
+    i, j = _close_pairs(x, r, gap * 2 * float(r.max()))
+    keep = (spin[i] != 0) & (spin[j] != 0)
+    if min_rate is not None:
+        rate = recent_collision_rate(records, t, window)
+        keep &= (rate[i] >= min_rate) & (rate[j] >= min_rate)
+    i, j = i[keep], j[keep]
+    if i.size == 0:
+        return math.nan, 0
+    return float(np.mean(spin[i] != spin[j])), int(i.size)
 
 
 def centre_of_mass(records, scene) -> dict:

@@ -11,7 +11,7 @@ from jaxgran.scenes import falling_pile
 
 def _run(n=40, seed=0):
     """A final state and records shaped like jaxgran.simulate's output (no solver run)."""
-    _, _, state = falling_pile("b", n=n, seed=seed, bottom=False)
+    _, _, state = falling_pile("b", n=n, seed=seed, bottom=False, relaxed=False)
     rng = np.random.default_rng(seed)
     k = 3
     records = {

@@ -241,3 +241,66 @@ def test_neighbour_search_finds_the_same_links_as_all_pairs():
     dist = np.linalg.norm(x[:, None] - x[None], axis=-1) - D
     ii, jj = np.nonzero(np.triu(dist < 0.1 * D, k=1))
     assert sorted(zip(i.tolist(), j.tolist())) == sorted(zip(ii.tolist(), jj.tolist()))
+
+
+def _wall_track(v_z, omega, x_gap, r=5e-4, right=5e-3):
+    """One particle next to the right wall at x = right - r - x_gap, over len(v_z) frames."""
+    k = len(v_z)
+    x = np.zeros((k, 1, 2))
+    x[:, 0, 0] = right - r - np.asarray(x_gap, float)
+    v = np.zeros((k, 1, 2))
+    v[:, 0, 1] = v_z
+    return {"t": 1e-3 * np.arange(k), "x": x, "v": v, "omega": np.asarray(omega, float)[:, None]}
+
+
+def test_wall_slip_is_zero_for_a_sphere_rolling_down_the_right_wall():
+    r = 5e-4
+    rec = _wall_track([-0.3, -0.5], [0.3 / r, 0.5 / r], [0.0, 0.0])   # v_z = -omega r: the contact point rests
+    ws = ob.wall_slip(rec, _scene(1), 0)
+    np.testing.assert_allclose(ws["slip"], 0.0, atol=1e-7)     # the scene's radius is float32
+    assert ws["touching"].all()
+
+
+def test_wall_slip_of_a_sliding_sphere_is_its_velocity_and_far_spheres_do_not_touch():
+    ws = ob.wall_slip(_wall_track([-0.4], [0.0], [0.2e-3]), _scene(1), 0)   # 0.2 d from the wall
+    np.testing.assert_allclose(ws["slip"], [-0.4])
+    assert not ws["touching"].any()
+
+
+def test_stick_episodes_are_runs_of_frames_touching_with_adapted_velocities():
+    r = 5e-4
+    v_z = np.full(8, -0.5)
+    omega = np.array([0, 0, 0.5, 0.5, 0.5, 0, 0.5, 0]) / r      # sticks in frames 2-4, alone in 6
+    eps = ob.stick_episodes(_wall_track(v_z, omega, np.zeros(8)), _scene(1), 0)
+    assert eps == [(pytest.approx(2e-3), pytest.approx(4e-3))]   # frame 6 alone is shorter than min_frames
+
+
+def test_stick_episodes_reject_a_missing_wall():
+    with pytest.raises(ValueError, match="left wall"):
+        ob.stick_episodes(_wall_track([0.0], [0.0], [0.0]), _scene(1, walls=jg.Walls(right=5e-3)), 0, wall="left")
+
+
+def _chain_records(spins, rate=None):
+    """A touching chain of len(spins) spheres of d = 1 mm along x, with the given spins."""
+    n = len(spins)
+    x = np.stack([np.stack([1e-3 * (0.5 + np.arange(n)), np.full(n, 1e-3)], axis=1)] * 2)
+    rec = {"t": np.array([0.0, 1e-3]), "t_bins": np.array([0.0, 1e-3]), "x": x, "v": np.zeros_like(x),
+           "omega": np.stack([np.asarray(spins, float)] * 2)}
+    if rate is not None:
+        rec["impacts"] = np.asarray(rate, np.int32)[None]     # collisions in the one 1 ms bin
+    return rec
+
+
+def test_spin_alternation_is_one_for_meshing_gears_and_zero_for_equal_spins():
+    scene = _scene(4, walls=jg.Walls(left=0.0, right=10e-3))
+    assert ob.spin_alternation(_chain_records([1, -1, 1, -1]), scene, 0.0) == (1.0, 3)
+    assert ob.spin_alternation(_chain_records([2, 3, 1, 5]), scene, 0.0) == (0.0, 3)
+    assert ob.spin_alternation(_chain_records([1, -1, 0, -1]), scene, 0.0) == (1.0, 1)   # non-spinning drop out
+
+
+def test_spin_alternation_with_min_rate_keeps_pairs_of_frequently_colliding_particles():
+    scene = _scene(4, walls=jg.Walls(left=0.0, right=10e-3))
+    rec = _chain_records([1, -1, -1, 1], rate=[6, 6, 1, 6])
+    assert ob.spin_alternation(rec, scene, 1e-3, min_rate=5.0) == (1.0, 1)      # only the pair (0, 1)
+    frac, n = ob.spin_alternation(rec, scene, 1e-3, min_rate=50.0)
+    assert math.isnan(frac) and n == 0

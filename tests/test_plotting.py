@@ -9,7 +9,7 @@ from jaxgran.scenes import falling_pile
 
 @pytest.fixture
 def run():
-    scene, _, state = falling_pile("b", n=40, bottom=False)
+    scene, _, state = falling_pile("b", n=40, bottom=False, relaxed=False)
     x0 = np.asarray(state.x, float)
     t = np.array([0.0, 1e-3, 2e-3])
     records = {

@@ -74,7 +74,7 @@ def test_nearest_neighbour_distance_is_the_lattice_constant(lattice):
 
 
 def test_box_is_20_2_diameters_wide_with_the_spheres_inside():
-    scene, _, state = falling_pile("a")
+    scene, _, state = falling_pile("a", bottom=True, relaxed=False)
     x, r = np.asarray(state.x, float), np.asarray(scene.radius, float)
     assert scene.walls.left == 0.0
     assert scene.walls.right == pytest.approx(20.2e-3, rel=1e-12)
@@ -84,13 +84,13 @@ def test_box_is_20_2_diameters_wide_with_the_spheres_inside():
     assert np.all(x[:, 1] - r >= scene.walls.bottom - 1e-9)
 
 
-def test_bottom_false_removes_the_floor_only():
-    scene, _, _ = falling_pile("b", bottom=False)
+def test_the_default_scene_is_the_papers_at_t0_without_the_floor():
+    scene, _, _ = falling_pile("b", relaxed=False)
     assert scene.walls.present() == ("left", "right")
 
 
 def test_spheres_are_glass_of_diameter_1_mm():
-    scene, _, state = falling_pile("a", n=50)
+    scene, _, state = falling_pile("a", n=50, relaxed=False)
     np.testing.assert_allclose(np.asarray(scene.radius), 0.5e-3, rtol=1e-6)
     # 2500 kg/m^3 * (4/3) pi (0.5 mm)^3 = 1.308997e-6 kg
     np.testing.assert_allclose(np.asarray(scene.mass), 1.308997e-6, rtol=1e-6)
@@ -100,7 +100,7 @@ def test_spheres_are_glass_of_diameter_1_mm():
 
 
 def test_rms_velocity_is_exactly_v_rms_with_zero_mean():
-    _, _, state = falling_pile("b", seed=3, v_rms=0.05)
+    _, _, state = falling_pile("b", seed=3, v_rms=0.05, relaxed=False)
     v = np.asarray(state.v, float)
     assert math.sqrt(np.mean(np.sum(v * v, axis=1))) == pytest.approx(0.05, rel=1e-6)
     np.testing.assert_allclose(v.mean(axis=0), 0.0, atol=1e-8)
@@ -108,39 +108,34 @@ def test_rms_velocity_is_exactly_v_rms_with_zero_mean():
 
 
 def test_velocities_are_reproducible_per_seed():
-    v0 = np.asarray(falling_pile("a", n=100, seed=0)[2].v)
-    np.testing.assert_array_equal(v0, np.asarray(falling_pile("a", n=100, seed=0)[2].v))
-    assert not np.allclose(v0, np.asarray(falling_pile("a", n=100, seed=1)[2].v))
+    v0 = np.asarray(falling_pile("a", n=100, seed=0, relaxed=False)[2].v)
+    np.testing.assert_array_equal(v0, np.asarray(falling_pile("a", n=100, seed=0, relaxed=False)[2].v))
+    assert not np.allclose(v0, np.asarray(falling_pile("a", n=100, seed=1, relaxed=False)[2].v))
 
 
 def test_preset_a_is_the_papers_figure_1a():
-    _, p, _ = falling_pile("a", n=10)
+    _, p, _ = falling_pile("a", n=10, relaxed=False)
     assert (p.eps, p.eps_wall, p.mu, p.mu_wall, p.beta0, p.beta0_wall) == (0.96, 0.92, 0.5, 1.0, 0.2, 0.2)
 
 
 def test_preset_b_is_the_papers_figure_1b():
-    _, p, _ = falling_pile("b", n=10)
+    _, p, _ = falling_pile("b", n=10, relaxed=False)
     assert (p.eps, p.eps_wall, p.mu, p.mu_wall, p.beta0, p.beta0_wall) == (0.9, 0.9, 0.5, 0.5, 0.2, 0.2)
 
 
 def test_keyword_overrides_a_params_field():
-    _, p, _ = falling_pile("b", n=10, mu_wall=0.8, eps=0.7)
+    _, p, _ = falling_pile("b", n=10, mu_wall=0.8, eps=0.7, relaxed=False)
     assert (p.mu_wall, p.eps, p.mu, p.eps_wall) == (0.8, 0.7, 0.5, 0.9)
 
 
 def test_bad_preset_raises_value_error():
     with pytest.raises(ValueError, match="preset"):
-        falling_pile("c")
+        falling_pile("c", relaxed=False)
 
 
 def test_unknown_keyword_raises_type_error_naming_it():
     with pytest.raises(TypeError, match="friction_wall"):
-        falling_pile("a", friction_wall=0.3)
-
-
-def test_relaxed_initial_state_is_not_implemented_yet():
-    with pytest.raises(NotImplementedError, match="relax"):
-        falling_pile("a", relaxed=True)
+        falling_pile("a", friction_wall=0.3, relaxed=False)
 
 
 def test_paper_index_and_number_are_inverse_with_range_checks():
@@ -159,10 +154,10 @@ def test_lattice_too_wide_for_the_box_raises():
 
 
 def test_arrays_follow_the_jax_default_precision():
-    scene, _, state = falling_pile("a", n=10)
+    scene, _, state = falling_pile("a", n=10, relaxed=False)
     assert state.x.dtype == np.float32 and scene.mass.dtype == np.float32
     with jax.enable_x64(True):
-        scene, _, state = falling_pile("a", n=10)
+        scene, _, state = falling_pile("a", n=10, relaxed=False)
         assert state.x.dtype == np.float64 and state.v.dtype == np.float64
 
 

@@ -157,12 +157,12 @@ def assert_case(res: Result):
 
 def falling(**kw):
     """The small falling pile: 200 spheres, 10 rows, between the walls, no floor."""
-    return lambda: scenes.falling_pile("a", n=PILE_N, bottom=False, **kw)
+    return lambda: scenes.falling_pile("a", n=PILE_N, bottom=False, relaxed=False, **kw)
 
 
 def resting(delta=0.01, v_rms=0.05, **kw):
     """The same 200 spheres on a floor (the 'dense pile')."""
-    return lambda: scenes.falling_pile("a", n=PILE_N, bottom=True, delta=delta, v_rms=v_rms, **kw)
+    return lambda: scenes.falling_pile("a", n=PILE_N, bottom=True, delta=delta, v_rms=v_rms, relaxed=False, **kw)
 
 
 def _jnp_state(x, v=None, omega=None):
@@ -456,7 +456,7 @@ CASES = {c.name: c for c in [
     # frictionless walls (slow job only; not run in this session)
     Case("column_wide_slow", "1000-layer, 19,500-sphere pile: floor carries the full weight",
          lambda: scenes.falling_pile("a", n=19500, bottom=True, delta=0.0, v_rms=0.0, width_d=20.0,
-                                     mu_wall=0.0),
+                                     mu_wall=0.0, relaxed=False),
          0.02, 1e-3, record=("states", "wall_impulse"), expect=expect_full_weight(0.02)),
     # the event-driven engine (float64 always, numba)
     Case("ed_dense_pile", "ED with the TC model on the resting pile: no overlap",
