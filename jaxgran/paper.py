@@ -121,9 +121,10 @@ def _figure_args(number, records, scene, preset, t_end, every):
 
 
 def write_figures(records, scene, preset: str, engine: str, out: str, numbers=tuple(figures.FIGURES),
-                  meta: dict | None = None) -> list:
+                  meta: dict | None = None, dpi: int = 110) -> list:
     """Write figures ``numbers`` of a run as ``out/figure<k>-<preset>-<engine>.png``
-    with the data behind each in ``.npz`` beside it (no pickle); returns the paths."""
+    (``dpi`` dots per inch) with the data behind each in ``.npz`` beside it (no
+    pickle); returns the paths."""
     paths = []
     t_end = float(records["t"][-1])
     every = float(records["t"][1] - records["t"][0]) if len(records["t"]) > 1 else t_end
@@ -132,7 +133,7 @@ def write_figures(records, scene, preset: str, engine: str, out: str, numbers=tu
         fig, data = figures.FIGURES[k](*args, **kw)
         fig.suptitle(f"Fig. {k}, preset ({preset}), {engine.upper()}", fontsize=9)
         stem = os.path.join(out, f"figure{k}-{preset}-{engine}")
-        paths.append(io.atomic_savefig(fig, stem + ".png", dpi=110))
+        paths.append(io.atomic_savefig(fig, stem + ".png", dpi=dpi))
         with io.atomic_write(stem + ".npz") as f:
             np.savez(f, **data, __meta__=np.array(json.dumps(meta or {})))
         paths.append(stem + ".npz")
