@@ -237,16 +237,26 @@ def crosscheck(preset: str = "b", seeds: int = 3, out: str = "jaxgran-crosscheck
 
 
 def _table(preset, n, t_end, dt, sweeps, tc, rows, spread):
-    keys = [k for k in rows[0] if k != "seed"]
-    head = ["quantity"] + [f"seed {r['seed']}" for r in rows] + (["ED seed 1 vs 0"] if spread else [])
+    """Markdown: the distances (with the ED seed-to-seed spread beside them), then
+    each engine's own numbers as "CD / ED" per seed."""
+    dist = [k for k in rows[0] if k.startswith(("com_", "kinetic_", "pressure_"))]
+    head = ["quantity"] + [f"seed {r['seed']}" for r in rows] + (["ED seed 1 vs ED seed 0"] if spread else [])
     lines = [f"# CD against ED, preset ({preset}), {n} spheres, 0-{t_end:g} s",
-             "", f"CD: dt = {dt:g} s, {sweeps} sweeps; ED: TC model tc = {tc:g} s.  Distances are CD minus ED; "
-             "the last column is the same distance between the ED runs of two seeds (the spread that chaos "
-             "alone gives).", "",
+             "", f"CD: dt = {dt:g} s, {sweeps} sweeps; ED: TC model tc = {tc:g} s.  The first rows are distances "
+             "between the CD and the ED run of one seed; the last column gives the same distance between the ED "
+             "runs of two seeds, the spread that chaos alone gives.  Then each engine's own numbers, CD / ED "
+             "(fall: m; wall impulse: kg m/s; transfer: particle weights; crack: s and m, nan if none).", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for k in keys:
+    for k in dist:
         cells = [f"{r[k]:.4g}" for r in rows] + ([f"{spread[k]:.4g}"] if spread else [])
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    for name in ("fall", "wall_impulse", "transfer", "crack_t", "crack_z"):
+        if name.startswith("crack"):
+            cd, ed_ = f"crack_cd_{name[-1]}", f"crack_ed_{name[-1]}"
+        else:
+            cd, ed_ = f"{name}_cd", f"{name}_ed"
+        cells = [f"{r[cd]:.4g} / {r[ed_]:.4g}" for r in rows] + (["-"] if spread else [])
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -99,7 +99,7 @@ def test_crosscheck_writes_its_table_plots_and_data(tmp_path):
     assert cli.main(["crosscheck", "--seeds", "2", "--n", str(N), "--t-end", "0.006", "--out", str(tmp_path),
                      "--quiet"]) == 0
     text = (tmp_path / "crosscheck-b.md").read_text()
-    assert "| com_z_max_diff |" in text and "ED seed 1 vs 0" in text
+    assert "| com_z_max_diff |" in text and "ED seed 1 vs ED seed 0" in text
     assert (tmp_path / "crosscheck-b.png").stat().st_size > 1000
     with np.load(tmp_path / "crosscheck-b.npz", allow_pickle=False) as f:
         assert f["rows"].shape == (2, len(f["keys"]))
