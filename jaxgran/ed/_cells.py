@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cell_hash(cx, cy, mask, shift):
     """Bucket of cell (cx, cy); the table has mask + 1 buckets, A = 2**shift columns."""
     ax = (1 << shift) - 1

@@ -17,7 +17,7 @@ from numba import njit
 __all__ = ["collide_kernel", "collide"]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def collide_kernel(nx, ny, v1x, v1y, w1, v2x, v2y, w2, r1, r2, m1, m2, eps, mu, beta0, q):
     """One collision; returns (v1x', v1y', w1', v2x', v2y', w2', P_n, P_t).
 

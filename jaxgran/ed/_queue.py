@@ -40,9 +40,12 @@ def tree_update(tt, ti, i, time):
     tt[node] = time
     node >>= 1
     while node >= 1:
-        a = 2 * node if tt[2 * node] <= tt[2 * node + 1] else 2 * node + 1
-        if ti[a] == ti[node] and tt[a] == tt[node]:
+        # the left child wins ties; a computed index, not a branch (a coin toss, so mispredicted)
+        a = 2 * node + np.int64(tt[2 * node + 1] < tt[2 * node])
+        ta = tt[a]
+        ia = ti[a]
+        if (ia == ti[node]) & (ta == tt[node]):
             return  # this subtree's winner and its time are unchanged: so are the ancestors'
-        tt[node] = tt[a]
-        ti[node] = ti[a]
+        tt[node] = ta
+        ti[node] = ia
         node >>= 1

@@ -13,7 +13,7 @@ from numba import njit
 INF = math.inf
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def gap_closes(h, u, a):
     """Earliest s >= 0 at which the gap h + u s + a s^2 / 2 closes; inf if never.
 
@@ -34,7 +34,7 @@ def gap_closes(h, u, a):
     return s if ok else INF
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def pair_closes(dx, dy, dvx, dvy, sigma):
     """Earliest s >= 0 at which |dr + dv s| = sigma (contact); inf if never.
 
