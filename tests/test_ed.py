@@ -4,6 +4,7 @@ Each physics test compares with a closed form, a conservation law, or the JAX
 law ``jaxgran.collision`` (in float64).
 """
 
+import dataclasses
 import subprocess
 import sys
 
@@ -329,7 +330,7 @@ def test_without_every_the_run_is_one_interval_as_in_the_cd_engine():
     assert rec["x"].shape == (2, 1, 2) and rec["impacts"].shape == (1, 1)
     np.testing.assert_allclose(rec["x"], [[[0.0, 0.0]], [[0.3, 0.0]]], atol=1e-16)
     np.testing.assert_array_equal(rec["x"][-1], final.x)
-    assert float(final.t) == 0.3 and final.contacts is None
+    assert float(final.t) == 0.3 and isinstance(final.contacts, ed.EDState)
 
 
 def test_a_run_of_zero_length_records_the_initial_state_and_no_bins():
@@ -421,6 +422,75 @@ def test_bad_run_settings_raise_value_error(kw, match):
         ed.simulate(scene, params, state, kw.pop("t_end"), **kw)
 
 
-def test_jaxgran_imports_without_numba():
-    code = "import sys, jaxgran; assert 'numba' not in sys.modules; import jaxgran.ed; assert 'numba' in sys.modules"
+def test_jaxgran_and_the_ed_checkpoint_type_import_without_numba():
+    code = ("import sys, jaxgran; assert 'numba' not in sys.modules; from jaxgran.ed import EDState; "
+            "assert 'numba' not in sys.modules; from jaxgran.ed import simulate; assert 'numba' in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoint and resume
+
+EVERY = 2.0**-10          # s: a binary fraction, so that 0 + k every and T1 + j every are the same numbers
+T1, T2 = 12 * EVERY, 24 * EVERY
+ALL_RECORDS = ("states", "impacts", "impulse", "wall_impulse")
+
+
+def dense_box():
+    """57 spheres 0.01 d apart in a box with a floor, gravity, friction; the TC model is active."""
+    a = D * 1.01
+    x = lattice(10, 6, a, origin=(R + 0.002 * D, R + 0.002 * D))
+    v = np.random.default_rng(7).normal(size=(len(x), 2)) * 0.1
+    scene = scene_of(len(x), walls=jg.Walls(left=0.0, right=9 * a + D + 0.004 * D, bottom=0.0), gravity=(0.0, -G))
+    return scene, jg.Params(eps=0.9, mu=0.5, beta0=0.2), state_of(x, v)
+
+
+@pytest.fixture(scope="module")
+def resumed():
+    """(uninterrupted 0 -> T2, first leg 0 -> T1, second leg T1 -> T2): (final, records) each."""
+    scene, params, state = dense_box()
+    whole = ed.simulate(scene, params, state, T2, every=EVERY, record=ALL_RECORDS)
+    first = ed.simulate(scene, params, state, T1, every=EVERY, record=ALL_RECORDS)
+    second = ed.simulate(scene, params, first[0], T2, every=EVERY, record=ALL_RECORDS)
+    return whole, first, second
+
+
+def test_a_run_resumed_from_its_final_state_ends_bit_for_bit_where_the_uninterrupted_run_ends(resumed):
+    (whole, _), _, (second, rec) = resumed
+    assert rec["n_collisions"] > 1000 and rec["n_wall_collisions"] > 100 and rec["n_tc_collisions"] > 100
+    for f in ("x", "v", "omega", "t"):
+        assert np.array_equal(getattr(second, f), getattr(whole, f)), f
+    for f in dataclasses.fields(ed.EDState):    # and the engine is in the same state, event queue included
+        assert np.array_equal(getattr(second.contacts, f.name), getattr(whole.contacts, f.name)), f.name
+
+
+def test_a_resumed_run_records_bit_for_bit_what_the_uninterrupted_run_records_after_t1(resumed):
+    (_, whole), _, (_, rec) = resumed
+    k1 = round(T1 / EVERY)
+    assert rec["t"][0] == T1
+    for name in ("t", "x", "v", "omega", "t_bins", "impacts", "impulse", "wall_impulse"):
+        assert np.array_equal(rec[name], whole[name][k1:]), name
+
+
+def test_a_restart_without_the_checkpoint_departs_from_the_uninterrupted_run(resumed):
+    # what the checkpoint carries: predicting every event afresh at T1 changes round-off, then the run
+    (whole, _), (first, _), _ = resumed
+    scene, params, _ = dense_box()
+    fresh, _ = ed.simulate(scene, params, first.replace(contacts=None), T2)
+    assert not np.array_equal(fresh.x, whole.x)
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda s, x: (s, x.replace(x=x.x + np.array([1e-12, 0.0]))), r"State\.x differs"),
+    (lambda s, x: (s, x.replace(v=x.v * (1 + 1e-15))), r"State\.v differs"),
+    (lambda s, x: (s, x.replace(t=x.t + 1e-9)), r"EDState at t ="),
+    (lambda s, x: (s.replace(radius=s.radius * 0.99), x), r"Scene\.radius"),
+    (lambda s, x: (s.replace(walls=jg.Walls(left=0.0, right=s.walls.right)), x), r"walls"),
+    (lambda s, x: (scene_of(3), state_of(x.x[:3], x.v[:3], t=x.t).replace(contacts=x.contacts)), r"N = 57"),
+], ids=["x", "v", "t", "radius", "walls", "n"])
+def test_resuming_from_an_ed_state_of_another_state_raises_value_error(resumed, change, match):
+    _, (first, _), _ = resumed
+    scene, params, _ = dense_box()
+    scene, state = change(scene, first)
+    with pytest.raises(ValueError, match=match):
+        ed.simulate(scene, params, state, T2)

@@ -3,13 +3,31 @@
 Disks fly on parabolas under gravity between instantaneous collisions with each
 other and with flat walls, resolved by the paper's law (``jaxgran.collision``),
 with the TC model (Luding & McNamara 1998) against inelastic collapse.  NumPy
-and numba, float64, one parameter set per run; numba is imported only here.
+and numba, float64, one parameter set per run.
 
     final, records = jaxgran.ed.simulate(scene, params, state, t_end, every=1e-3,
                                          record=("states", "impacts"))
+
+numba is imported on first use of an engine name (``simulate``, ``collide``, the
+errors, ``RECORDS``), so that ``EDState``, the engine's checkpoint, loads without it.
 """
 
-from ._law import collide
-from ._simulate import RECORDS, EventLimitError, InelasticCollapseError, simulate
+from ._state import EDState
 
-__all__ = ["simulate", "collide", "InelasticCollapseError", "EventLimitError", "RECORDS"]
+__all__ = ["simulate", "collide", "EDState", "InelasticCollapseError", "EventLimitError", "RECORDS"]
+
+_ENGINE = {"simulate": "._simulate", "InelasticCollapseError": "._simulate", "EventLimitError": "._simulate",
+           "RECORDS": "._simulate", "collide": "._law"}
+
+
+def __getattr__(name):
+    if name in _ENGINE:
+        import importlib
+        value = getattr(importlib.import_module(_ENGINE[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

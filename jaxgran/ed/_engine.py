@@ -89,10 +89,37 @@ def _streak(i, t, tlast, streak, min_dt):
 
 
 @njit(cache=True, error_model="numpy")
-def run(P, gx, gy, wall_pos, has_wall, q, law, tc, tc_smooth, min_dt, max_streak, t_out, size,
+def start(P, t, size, gx, gy, wall_pos, has_wall, count, lastp, fstat):
+    """A fresh engine at time t: the cell list and every particle's first event.
+
+    Returns (cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c); count and
+    lastp are the (fresh) collision counts and last partners.
+    """
+    n = P.shape[0]
+    cx, cy, head, nxt, prv, mask, shift = cells_build(P[:, X].copy(), P[:, Y].copy(), n, size)
+    # each particle's earliest event: time, code, partner's count (see _predict)
+    ev_t, ev_p, ev_c = np.full(n + 1, INF), np.full(n, NONE, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    tt, ti = tree_build(ev_t, n)
+    for i in range(n):
+        predict(i, t, False, P, count, lastp, cx, cy, head, nxt, mask, shift, size, gx, gy,
+                wall_pos, has_wall, ev_t, ev_p, ev_c, tt, ti, fstat)
+    return cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c
+
+
+@njit(cache=True, error_model="numpy")
+def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop,
+        gx, gy, wall_pos, has_wall, q, law, tc, tc_smooth, min_dt, max_streak, t_out, size,
         rec_states, rec_impacts, rec_impulse, rec_wall,
         out_x, out_v, out_w, impacts, impulse, wall_imp, max_events, istat, fstat, fail):
-    """Run events from t_out[0] to t_out[-1], recording at t_out[1:]; P is updated in place.
+    """Run events from t_out[0] to t_out[-1], recording at t_out[1:].
+
+    The engine's state is updated in place, so that a later call continues
+    the event sequence exactly: P (particles, each at its own time), the cell
+    list (cx, cy, head, nxt, prv), each particle's queued event (ev_t, ev_p,
+    ev_c, from ``start`` or the previous call), its collision count, last
+    partner, last collision time and collapse streak, and ``loop`` =
+    (events in a row at one time, that time).  Every event earlier than
+    t_out[-1] is done on return; the queue holds the rest.
 
     law = (eps, mu, beta0, eps_wall, mu_wall, beta0_wall).  TC model: a
     collision in which a partner collided less than ``tc`` before is elastic
@@ -104,27 +131,18 @@ def run(P, gx, gy, wall_pos, has_wall, q, law, tc, tc_smooth, min_dt, max_streak
     n = P.shape[0]
     K = t_out.shape[0] - 1
     eps, mu, beta0, eps_w, mu_w, beta0_w = law[0], law[1], law[2], law[3], law[4], law[5]
-    cx, cy, head, nxt, prv, mask, shift = cells_build(P[:, X].copy(), P[:, Y].copy(), n, size)
-    # each particle's earliest event: time, code, partner's count (see _predict)
-    ev_t, ev_p, ev_c = np.full(n + 1, INF), np.full(n, NONE, dtype=np.int64), np.zeros(n, dtype=np.int64)
-    count = np.zeros(n, dtype=np.int64)       # collisions of each particle: dates pair events
-    lastp = np.full(n, NONE, dtype=np.int64)  # each particle's last collision partner
-    tlast = np.full(n, -INF)                  # and its time (TC model, collapse guard)
-    streak = np.zeros(n, dtype=np.int64)
     xs = np.empty(n)
     ys = np.empty(n)
+    # the tree is a function of its leaves (left wins ties): rebuilt, it is the one left by the last call
     tt, ti = tree_build(ev_t, n)
     t = t_out[0]
-    for i in range(n):
-        predict(i, t, False, P, count, lastp, cx, cy, head, nxt, mask, shift, size, gx, gy,
-                wall_pos, has_wall, ev_t, ev_p, ev_c, tt, ti, fstat)
     fstat[MAX_OVERLAP] = max(fstat[MAX_OVERLAP],
                              sweep_overlap(t, P, cx, cy, head, nxt, mask, shift, gx, gy, wall_pos, has_wall, xs, ys))
 
     # a loop that stops advancing time is collapse even when no collision streak shows it
     max_same = 1000000 + 100 * n
-    same = 0
-    t_prev = t
+    same = np.int64(loop[0])
+    t_prev = loop[1]
     kout = 1
     while True:
         i = ti[1]
@@ -139,6 +157,7 @@ def run(P, gx, gy, wall_pos, has_wall, q, law, tc, tc_smooth, min_dt, max_streak
                 tk, P, cx, cy, head, nxt, mask, shift, gx, gy, wall_pos, has_wall, xs, ys))
             kout += 1
         if kout > K:
+            loop[0], loop[1] = same, t_prev
             return OK
         b = kout - 1
 

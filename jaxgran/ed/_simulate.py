@@ -10,6 +10,7 @@ import numpy as np
 from .._types import WALL_NAMES, Params, Scene, State
 from .._validate import check_all, check_t_end
 from . import _engine as E
+from ._state import EDState
 
 __all__ = ["simulate", "InelasticCollapseError", "EventLimitError", "RECORDS"]
 
@@ -58,8 +59,22 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              ``InelasticCollapseError`` (a RuntimeError) names it and its last
              partner.  So is a loop that stops advancing time.
 
+    Checkpoint and resume: ``final_state.contacts`` is an ``EDState``, the
+    engine's own state (each particle at the time of its last event, the cell
+    list, the queued events, the collision counts and times the TC model and
+    the collapse guard read).  Given a State whose ``contacts`` is an EDState,
+    ``simulate`` continues that event sequence instead of predicting afresh,
+    so a run 0 -> T1 -> T2 and a run 0 -> T2 give bit-identical final states,
+    and records over [T1, T2) that are bit-identical where their output times
+    are (``T1 + k every`` and ``0 + (k1 + k) every`` can differ in the last
+    bit: choose T1 and every as binary fractions, e.g. multiples of 2**-10 s).
+    The EDState must belong to the state: the same N, t and radii, the same
+    gravity and walls, and x, v, omega equal to its particles flown to t,
+    else ValueError; params, tc, masses and the records may change.  Any other
+    ``contacts`` (a CD contact cache) is ignored: a fresh start.
+
     Returns ``(final_state, records)``: a ``State`` of float64 NumPy arrays at
-    ``t_end`` (contacts None) and a dict with, as requested,
+    ``t_end`` (contacts the EDState) and a dict with, as requested,
       t (K+1,), x (K+1, N, 2), v (K+1, N, 2), omega (K+1, N): states at t;
       t_bins (K+1,): bin edges; bin k is [t_bins[k], t_bins[k+1]);
       impacts (K, N) int: collisions per particle (pair and wall) per bin;
@@ -92,12 +107,19 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     t0, t_end = float(state.t), float(t_end)
     t_out = _output_times(t0, t_end, every)
     K, n = len(t_out) - 1, np.shape(scene.radius)[0]
-    P = _particles(scene, state, t0)
     walls = scene.walls
     has_wall = np.array([getattr(walls, w) is not None for w in WALL_NAMES])
     wall_pos = np.array([float(getattr(walls, w) or 0.0) for w in WALL_NAMES])
-    gx, gy = scene.gravity
-    size = 2.0 * P[:, E.R].max() * (1 + 1e-9)  # cell side: >= every diameter, with a margin for round-off
+    gx, gy = (float(g) for g in scene.gravity)
+    radius = np.asarray(scene.radius, dtype=float)
+    size = 2.0 * radius.max() * (1 + 1e-9)  # cell side: >= every diameter, with a margin for round-off
+    fstat = np.zeros(2)
+    if isinstance(state.contacts, EDState):
+        _check_checkpoint(state.contacts, scene, state, size)
+        eng = _unpack(state.contacts, scene)
+    else:  # a fresh start (a CD contact cache is ignored)
+        eng = _fresh(scene, state, t0, size, wall_pos, has_wall, fstat)
+    P = eng[0]
 
     # unrequested records get dummy arrays that the loop never touches
     out_x = np.zeros((K + 1, n, 2) if want["states"] else (1, 1, 2))
@@ -107,23 +129,20 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     impulse = np.zeros((K, n) if want["impulse"] else (1, 1))
     wall_imp = np.zeros((K, 4, 2) if want["wall_impulse"] else (1, 4, 2))
     istat = np.zeros(7, dtype=np.int64)
-    fstat = np.zeros(2)
     fail = np.zeros(2, dtype=np.int64)
     limit = np.iinfo(np.int64).max if max_events is None else int(max_events)
 
     start = time.perf_counter()
-    status = E.run(P, float(gx), float(gy), wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
+    status = E.run(*eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
                    float(min_dt), MAX_STREAK, t_out, size, want["states"], want["impacts"], want["impulse"],
                    want["wall_impulse"], out_x, out_v, out_w, impacts, impulse, wall_imp, limit,
                    istat, fstat, fail)
     wall_time = time.perf_counter() - start
     _raise_on_failure(status, int(fail[0]), int(fail[1]), float(fstat[E.T_FAIL]), tc, min_dt, max_events, t_end)
 
-    # the final state: every particle flown from its own time to t_end
-    s = (t_end - P[:, E.T])[:, None]
-    g = np.array([gx, gy])
-    final = State(x=P[:, E.X:E.Y + 1] + (P[:, E.VX:E.VY + 1] + 0.5 * g * s) * s,
-                  v=P[:, E.VX:E.VY + 1] + g * s, omega=P[:, E.W].copy(), t=np.float64(t_end), contacts=None)
+    x, v = _flown(P[:, E.X:E.Y + 1], P[:, E.VX:E.VY + 1], P[:, E.T], t_end, gx, gy)
+    final = State(x=x, v=v, omega=P[:, E.W].copy(), t=np.float64(t_end),
+                  contacts=_pack(eng, t_end, size, (gx, gy), walls))
 
     rec = {"t_bins": t_out.copy()}
     if want["states"]:
@@ -188,6 +207,90 @@ def _output_times(t0, t_end, every):
     t = t0 + every * np.arange(k + 1)
     t[-1] = t_end
     return t
+
+
+def _flown(x, v, t_local, t, gx, gy):
+    """Positions and velocities (N, 2) flown from the particles' own times t_local to t."""
+    s = (t - t_local)[:, None]
+    g = np.array([gx, gy])
+    return x + (v + 0.5 * g * s) * s, v + g * s
+
+
+def _fresh(scene, state, t0, size, wall_pos, has_wall, fstat):
+    """The engine's arguments for a run that starts at t0: every event predicted afresh."""
+    P = _particles(scene, state, t0)
+    n = P.shape[0]
+    count = np.zeros(n, dtype=np.int64)       # collisions of each particle: dates pair events
+    lastp = np.full(n, E.NONE, dtype=np.int64)  # each particle's last collision partner
+    tlast = np.full(n, -math.inf)             # and its time (TC model, collapse guard)
+    streak = np.zeros(n, dtype=np.int64)
+    gx, gy = (float(g) for g in scene.gravity)
+    cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c = E.start(P, t0, size, gx, gy, wall_pos, has_wall,
+                                                                   count, lastp, fstat)
+    loop = np.array([0.0, t0])
+    return (P, cx, cy, head, nxt, prv, int(mask), int(shift), ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop)
+
+
+def _pack(eng, t, size, gravity, walls):
+    """The EDState of the engine's arguments ``eng`` (``_fresh``) after a run to t (copies)."""
+    P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop = eng
+    return EDState(
+        t=np.float64(t), x=P[:, E.X:E.Y + 1].copy(), v=P[:, E.VX:E.VY + 1].copy(), t_local=P[:, E.T].copy(),
+        omega=P[:, E.W].copy(), radius=P[:, E.R].copy(), cell=np.stack([cx, cy], axis=1),
+        head=head.copy(), next=nxt.copy(), prev=prv.copy(), event_t=ev_t.copy(), event_code=ev_p.copy(),
+        event_count=ev_c.copy(), count=count.copy(), last_partner=lastp.copy(), last_time=tlast.copy(),
+        streak=streak.copy(), loop=loop.copy(), n=int(P.shape[0]), cell_size=float(size), mask=int(mask),
+        shift=int(shift), gravity=tuple(float(g) for g in gravity),
+        walls=tuple(None if getattr(walls, w) is None else float(getattr(walls, w)) for w in WALL_NAMES))
+
+
+def _unpack(ck, scene):
+    """The engine's arguments (as ``_fresh``) continuing from EDState ``ck``, as fresh arrays."""
+    n = ck.n
+    P = np.empty((n, 8))
+    P[:, E.X:E.Y + 1] = ck.x
+    P[:, E.VX:E.VY + 1] = ck.v
+    P[:, E.T] = ck.t_local
+    P[:, E.R] = ck.radius
+    P[:, E.W] = ck.omega
+    P[:, E.M] = np.asarray(scene.mass, dtype=float)   # masses may change: predictions do not use them
+    i64 = (lambda a: np.array(a, dtype=np.int64))
+    cell = i64(ck.cell)
+    return (P, cell[:, 0].copy(), cell[:, 1].copy(), i64(ck.head), i64(ck.next), i64(ck.prev), int(ck.mask),
+            int(ck.shift), np.array(ck.event_t, dtype=float), i64(ck.event_code), i64(ck.event_count),
+            i64(ck.count), i64(ck.last_partner), np.array(ck.last_time, dtype=float), i64(ck.streak),
+            np.array(ck.loop, dtype=float))
+
+
+def _check_checkpoint(ck, scene, state, size):
+    """ValueError unless EDState ``ck`` is the engine's state of ``state`` in ``scene``."""
+    n = np.shape(scene.radius)[0]
+    fix = "pass the final state that jaxgran.ed.simulate returned, unchanged, or contacts=None to start afresh"
+    if ck.n != n:
+        raise ValueError(f"State.contacts is an EDState of N = {ck.n} particles, the scene has N = {n}; {fix}")
+    shapes = dict(x=(n, 2), v=(n, 2), t_local=(n,), omega=(n,), radius=(n,), cell=(n, 2), next=(n,),
+                  prev=(n,), event_t=(n + 1,), event_code=(n,), event_count=(n,), count=(n,),
+                  last_partner=(n,), last_time=(n,), streak=(n,), loop=(2,), t=(),
+                  head=(ck.mask + 1,))
+    for name, shape in shapes.items():
+        if np.shape(getattr(ck, name)) != shape:
+            raise ValueError(f"EDState.{name} must have shape {shape}, got {np.shape(getattr(ck, name))}")
+    if float(ck.t) != float(state.t):
+        raise ValueError(f"State.contacts is an EDState at t = {float(ck.t)!r} s, the state is at "
+                         f"t = {float(state.t)!r} s; {fix}")
+    if not np.array_equal(np.asarray(ck.radius), np.asarray(scene.radius, dtype=float)) or ck.cell_size != size:
+        raise ValueError(f"Scene.radius differs from the radii of the EDState's predictions; {fix}")
+    gravity = tuple(float(g) for g in scene.gravity)
+    walls = tuple(None if getattr(scene.walls, w) is None else float(getattr(scene.walls, w)) for w in WALL_NAMES)
+    if ck.gravity != gravity or ck.walls != walls:
+        raise ValueError(f"the EDState was predicted with gravity {ck.gravity} and walls {ck.walls}, the scene "
+                         f"has gravity {gravity} and walls {walls}; {fix}")
+    x, v = _flown(np.asarray(ck.x, float), np.asarray(ck.v, float), np.asarray(ck.t_local, float), float(ck.t),
+                  *gravity)
+    for name, want, got in (("x", x, state.x), ("v", v, state.v), ("omega", np.asarray(ck.omega), state.omega)):
+        if not np.array_equal(np.asarray(got, dtype=float), want):
+            raise ValueError(f"State.{name} differs from the EDState's particles at t = {float(ck.t)!r} s "
+                             f"(it belongs to another state); {fix}")
 
 
 def _particles(scene, state, t0):
