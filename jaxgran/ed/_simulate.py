@@ -59,7 +59,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              ``InelasticCollapseError`` (a RuntimeError) names it and its last
              partner.  So is a loop that stops advancing time.
 
-    Checkpoint and resume: ``final_state.contacts`` is an ``EDState``, the
+    Checkpoint and resume: ``final_state.contacts`` is a ``jaxgran.ed.EDState``, the
     engine's own state (each particle at the time of its last event, the cell
     list, the queued events, the collision counts and times the TC model and
     the collapse guard read).  Given a State whose ``contacts`` is an EDState,
