@@ -8,18 +8,25 @@ candidate pair is a lasting contact) and the paper's start (random velocities: m
 candidate pairs approach or separate too fast to take part in a step's solve).
 
     python benchmarks/bench_step.py [--quick] [--x64] [--n 1562]
+
+It times the jaxgran of the checkout it sits in (not an installed copy elsewhere), so
+that two worktrees can be compared.
 """
 
 from __future__ import annotations
 
 import functools
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax
 import jax.numpy as jnp
 import numba
 import numpy as np
 
-import jaxgran as jg
+import jaxgran as jg  # noqa: E402 (after the path set-up above)
 from jaxgran import _solver
 from jaxgran._contacts import build, needs_rebuild
 from jaxgran._stepping import _apply, _step
@@ -174,6 +181,7 @@ def bench(label, n, v_rms, delta, quick):
 def main():
     args = setup(__doc__.splitlines()[0], lambda ap: ap.add_argument("--n", type=int, default=1562))
     n = 400 if args.quick and args.n == 1562 else args.n
+    print(f"jaxgran from {os.path.dirname(os.path.abspath(jg.__file__))}")
     bench("settled pile: the paper's lattice closed up and at rest (all contacts in the solve, loaded)",
           n, 0.0, 0.0, args.quick)
     if not args.quick:
