@@ -106,3 +106,28 @@ def test_elastic_frictionless_gas_in_a_closed_box_keeps_its_energy():
     e = 0.5 * M * np.sum(rec["v"] ** 2, axis=(1, 2))
     assert rec["impacts"].sum() > 10 * n                  # a real gas: many collisions
     np.testing.assert_allclose(e, e[0], rtol=0.01)
+
+
+def test_tolerance_stops_at_the_first_sweep_whose_largest_correction_is_below_it(x64):
+    # a resting pile needs several sweeps to carry its weight: the tolerance run must
+    # stop at the first sweep k whose max-norm correction is below tol, and be the
+    # k-sweep fixed run exactly (same impulses, same velocities, same residual)
+    d = 2 * R
+    x = hex_rows(6, 6, d)
+    n = len(x)
+    scene = jg.Scene(radius=jnp.full(n, R), mass=jnp.full(n, M),
+                     walls=jg.Walls(left=0.0, right=6 * d, bottom=0.0), gravity=(0.0, -G))
+    state = jg.State(jnp.array(x), jnp.zeros((n, 2)), jnp.zeros(n))
+    params = jg.Params(eps=0.5, mu=0.3, beta0=0.1)
+    tol = 1e-7
+    state = jg.init_contacts(scene, state, jg.Solver(dt=1e-5))
+    _, info = jg.step(scene, params, state, jg.Solver(dt=1e-5, sweeps=200, tol=tol))
+    k = int(info["sweeps"])
+    assert 2 < k < 200 and float(info["residual"]) < tol
+    fixed, info_k = jg.step(scene, params, state, jg.Solver(dt=1e-5, sweeps=k))
+    _, info_k1 = jg.step(scene, params, state, jg.Solver(dt=1e-5, sweeps=k - 1))
+    assert float(info_k1["residual"]) >= tol                 # k - 1 sweeps were not enough
+    assert float(info_k["residual"]) == float(info["residual"])
+    early, _ = jg.step(scene, params, state, jg.Solver(dt=1e-5, sweeps=200, tol=tol))
+    np.testing.assert_array_equal(np.asarray(early.v), np.asarray(fixed.v))
+    np.testing.assert_array_equal(np.asarray(early.contacts.pn), np.asarray(fixed.contacts.pn))
