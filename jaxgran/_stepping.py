@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 import time
 from typing import Any
@@ -283,9 +284,25 @@ class _Progress:
             sys.stderr.write("\n")
 
 
+def _clock(t0: float, dt: float):
+    """simulate's clock, in float64 on the host: t(k) after k steps from t0.
+
+    When t0 is a whole number n0 of steps (within a thousandth of a step, so a
+    float32-rounded time counts), t(k) = (n0 + k) dt exactly: it depends on the
+    step count only, so a run resumed at t1 reproduces the times of an
+    uninterrupted run bit for bit.  Otherwise t(k) = t0 + k dt.
+    """
+    s = t0 / dt
+    n0 = round(s)
+    if abs(s - n0) <= 1e-3:
+        return lambda k: (n0 + np.asarray(k, np.float64)) * dt
+    return lambda k: t0 + np.asarray(k, np.float64) * dt
+
+
 def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: float, *,
              record=("states",), every: float | None = None, progress: bool | None = None,
-             chunk_steps: int = 2000, max_regrow: int = 6):
+             chunk_steps: int = 2000, max_regrow: int = 6,
+             checkpoint=None, checkpoint_every: float = 600.0):
     """Run the contact-dynamics solver from ``state.t`` to ``t_end``.
 
     Args:
@@ -304,16 +321,37 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
       chunk_steps: steps per compiled chunk (rounded to whole intervals); after
         each chunk the overflow bits are checked and, on overflow, the chunk is
         redone from its start with larger buffers (up to ``max_regrow`` times).
+      checkpoint: a path: after a chunk, when ``checkpoint_every`` seconds of
+        wall-clock time have passed since the last write, and at the end, the
+        state (with its contact cache) is written there atomically by
+        ``jaxgran.io.save_checkpoint`` (meta: ``t``, ``t_end``, ``dt``, the jax
+        version, the dtype).  ``load_checkpoint`` and ``simulate`` to the same
+        ``t_end`` finish the run.  The checkpoint holds no records: the resumed
+        run records from the checkpoint's time on.
 
     Returns (final_state, records): records is a dict of NumPy arrays, with
     ``t`` and ``t_bins`` and the requested fields, plus ``info`` (worst
     overlap in m, worst residual in m/s, the number of regrowths, mean sweeps
-    per step).
+    per step).  ``final_state.t`` is a float64 NumPy scalar, counted in steps
+    (see below), ``final_state.contacts`` the contact cache.
+
+    Resuming is exact: ``simulate`` from 0 to t2 and ``simulate`` from 0 to t1
+    followed by ``simulate`` from its final state (in memory, or through
+    ``jaxgran.io.save_checkpoint``/``load_checkpoint``) to t2 give bit-identical
+    final states and records over [t1, t2) -- with the same ``solver`` (dt
+    included), ``params``, device and jax version, and t1 a multiple of
+    ``every`` (whatever ``chunk_steps``).  The clock counts steps: when the
+    start time is a whole number n0 of steps, times are (n0 + k) dt in
+    float64.  One exception: if a buffer overflows after t1 in the chunk that
+    spans t1, the uninterrupted run regrows from that chunk's start and the
+    resumed run from t1, so the two differ (``records['info']['regrowths']``
+    says whether it happened).
     """
     _check(scene, params, state, solver)
     check_t_end(state, t_end)
     record = _normalise_record(record)
     t0 = float(state.t)
+    clock = _clock(t0, solver.dt)
     total = (float(t_end) - t0) / solver.dt
     n_steps = int(round(total))
     # a float32 clock drifts by a few ulps over a run: accept a thousandth of a step
@@ -341,6 +379,8 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
     per_chunk = max(1, chunk_steps // k_every)
     if progress is None:
         progress = n_steps > 20 * chunk_steps
+    if checkpoint is not None:
+        checkpoint = _checkpointer(checkpoint, checkpoint_every, clock, k_every, float(t_end), solver.dt, dtype)
     bar = _Progress(n_int, progress)
     chunks, regrow, done, sweeps_done = [], 0, 0, 0.0
     start_state = state
@@ -368,20 +408,43 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         start_state = st
         done += k
         bar.update(k)
+        if checkpoint is not None and done < n_int:
+            checkpoint(start_state, done, final=False)
     # the clock from the step count, not from float32 sums of dt
-    start_state = start_state.replace(t=jnp.asarray(t0 + n_steps * solver.dt, dtype))
-    records = _assemble(chunks, record, state, t0, k_every * solver.dt, n_int, scene)
+    start_state = start_state.replace(t=np.float64(clock(n_steps)))
+    if checkpoint is not None:
+        checkpoint(start_state, n_int, final=True)
+    records = _assemble(chunks, record, state, clock(k_every * np.arange(n_int + 1)), scene)
     records["info"] = {"max_overlap": worst_overlap, "max_residual": worst_res, "regrowths": regrow,
                        "mean_sweeps": sweeps_done / max(n_steps, 1)}
     return start_state, records
+
+
+def _checkpointer(path, every_s, clock, k_every, t_end, dt, dtype):
+    """A function (state, intervals done, final) that writes a checkpoint when due."""
+    from .io import save_checkpoint
+
+    path = os.fspath(path)
+    if not every_s >= 0:
+        raise ValueError(f"checkpoint_every must be >= 0 s (wall-clock time), got {every_s!r}")
+    last = [time.monotonic()]
+
+    def write(state, done, final):
+        if final or time.monotonic() - last[0] >= every_s:
+            t = np.float64(clock(done * k_every))
+            meta = {"t": float(t), "t_end": t_end, "dt": dt, "jax_version": jax.__version__,
+                    "dtype": str(dtype), "complete": final}
+            save_checkpoint(path, state.replace(t=t), meta)
+            last[0] = time.monotonic()
+    return write
 
 
 def _with_overflow(cache, bits):
     return dataclasses.replace(cache, overflow=jnp.asarray(int(cache.overflow) | bits, jnp.int32))
 
 
-def _assemble(chunks, record, state0, t0, every_s, n_int, scene):
-    out: dict[str, Any] = {"t_bins": t0 + every_s * np.arange(n_int + 1)}
+def _assemble(chunks, record, state0, t_bins, scene):
+    out: dict[str, Any] = {"t_bins": t_bins}
     cat = (lambda key: np.concatenate([c[key] for c in chunks], axis=0)) if chunks else None
     if "states" in record:
         out["t"] = out["t_bins"].copy()
