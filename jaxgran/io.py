@@ -116,9 +116,9 @@ def _flatten(prefix, obj, arrays, layout):
             layout["empty"].append(prefix)
         for key, val in obj.items():
             if not isinstance(key, str):
-                raise TypeError(f"records: keys must be strings, got {key!r} under {prefix!r}")
+                raise TypeError(f"{prefix}: keys must be strings, got {key!r} under {prefix!r}")
             if "/" in key or key.startswith("__") or not key:
-                raise ValueError(f"records: key {key!r} under {prefix!r} may not be empty, contain '/' "
+                raise ValueError(f"{prefix}: key {key!r} under {prefix!r} may not be empty, contain '/' "
                                  "or start with '__'")
             _flatten(f"{prefix}/{key}", val, arrays, layout)
         return
@@ -133,7 +133,7 @@ def _flatten(prefix, obj, arrays, layout):
         layout["jax"].append(prefix)
     arr = np.asarray(obj)
     if arr.dtype == object:
-        raise TypeError(f"records: {prefix!r} is not a numeric or string array (got {type(obj).__name__}); "
+        raise TypeError(f"{prefix!r} is not a numeric or string array (got {type(obj).__name__}); "
                         "it cannot be saved without pickle")
     arrays[prefix] = arr
 

@@ -127,3 +127,20 @@ def test_atomic_savefig_failure_keeps_the_old_figure(tmp_path):
         io.atomic_savefig(fig, path, format="no-such-format")
     assert path.read_bytes() == before
     assert os.listdir(tmp_path) == ["fig.png"]
+
+
+def test_a_run_file_written_before_checkpoints_existed_still_loads(tmp_path):
+    # the first layout: no file kind, no record of which leaves were JAX arrays
+    import json
+    import jax
+
+    layout = {"format": 1, "scalars": {"records/info/regrowths": "int"}, "empty": [], "none": [], "state": True}
+    arrays = {"state/x": np.ones((2, 2), np.float32), "state/v": np.zeros((2, 2), np.float32),
+              "state/omega": np.zeros(2, np.float32), "state/t": np.array(0.5, np.float32),
+              "records/t": np.arange(3.0), "records/info/regrowths": np.array(2),
+              "__meta__": np.array(json.dumps({"old": True})), "__layout__": np.array(json.dumps(layout))}
+    np.savez(tmp_path / "old.npz", **arrays)
+    state, rec, meta = io.load_run(tmp_path / "old.npz")
+    assert isinstance(state.x, jax.Array) and isinstance(state.t, jax.Array) and float(state.t) == 0.5
+    np.testing.assert_array_equal(rec["t"], np.arange(3.0))
+    assert rec["info"] == {"regrowths": 2} and meta == {"old": True}
