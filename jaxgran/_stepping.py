@@ -61,7 +61,8 @@ def init_contacts(scene: Scene, state: State, solver: Solver) -> State:
 
 
 def _ensure_cache(scene, state, solver):
-    if state.contacts is not None:
+    # another engine's state (the ED engine's EDState) carries no contact cache: build one
+    if isinstance(state.contacts, ContactCache):
         return state
     if not is_concrete((state.x, scene.radius)):
         raise ValueError(
@@ -228,8 +229,9 @@ def rollout(scene: Scene, params: Params, state: State, solver: Solver, n_steps:
     if n_steps % every:
         raise ValueError(f"every = {every} steps must divide n_steps = {n_steps}")
     friction = friction_on(solver, params)
-    if state.contacts is None:
-        raise ValueError("rollout needs state.contacts: call jaxgran.init_contacts(scene, state, solver) first")
+    if not isinstance(state.contacts, ContactCache):
+        raise ValueError("rollout needs state.contacts to be a ContactCache: call "
+                         "jaxgran.init_contacts(scene, state, solver) first")
 
     def interval(st, _):
         st, worst, bins = _interval(scene, params, st, solver, friction, record, every)

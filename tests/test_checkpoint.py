@@ -235,3 +235,24 @@ def test_loading_a_cd_checkpoint_does_not_import_numba(tmp_path):
                          env={**os.environ, "PYTHONPATH": root}, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_contact_dynamics_continues_from_an_event_driven_final_state():
+    """The ED engine's final state carries its own engine state, not a contact
+    cache: CD builds a fresh cache and continues (the cross-check's hand-over)."""
+    import jaxgran.ed
+    from jaxgran.scenes import box_gas
+
+    scene, params, state = box_gas(30, packing=0.3, v_rms=0.05, gravity=(0.0, -9.81), mu=0.3, eps=0.9)
+    mid, _ = jaxgran.ed.simulate(scene, params, state, 0.01)
+    assert not isinstance(mid.contacts, jg.ContactCache)
+    final, rec = jg.simulate(scene, params, mid, jg.Solver(dt=1e-5, sweeps=10), 0.012)
+    assert float(final.t) == pytest.approx(0.012) and isinstance(final.contacts, jg.ContactCache)
+    assert np.all(np.isfinite(np.asarray(final.x)))
+    m = np.asarray(scene.mass, float)
+
+    def energy(st):   # translational + rotational (I = 2/5 m r^2) + potential, J
+        v, w = np.asarray(st.v, float), np.asarray(st.omega, float)
+        r = np.asarray(scene.radius, float)
+        return float(np.sum(0.5 * m * np.sum(v * v, 1) + 0.2 * m * r * r * w * w + m * 9.81 * np.asarray(st.x)[:, 1]))
+    assert energy(final) <= energy(mid) * (1 + 1e-5)          # eps < 1: the hand-over injects no energy

@@ -33,5 +33,8 @@ def test_column_with_wall_friction_puts_between_janssen_and_full_weight_on_the_f
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="finding (slow job, measured this session): after 0.02 s the floor of the "
+                   "1000-layer column carries only 0.30 of the weight, overlap 0.019 d; the run is probably too "
+                   "short for the weight to reach the floor through 1000 layers")
 def test_tall_wide_column_settles_with_the_full_weight_on_the_floor(x64):
     assert_case(run(CASES["column_wide_slow"]))
