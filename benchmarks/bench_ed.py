@@ -31,7 +31,7 @@ D = 1e-3   # diameter, m
 def pile(n, seed=0):
     """(scene, params, state): the paper's pile of n spheres, preset (b), bottom removed, float64."""
     with jax.enable_x64(True):     # the scene builder's arrays follow JAX's precision
-        return falling_pile("b", n=n, seed=seed, bottom=False)
+        return falling_pile("b", n=n, seed=seed, relaxed=False)  # the lattice: rates comparable across N and sessions
 
 
 def run(n, t_end, tc):

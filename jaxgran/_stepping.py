@@ -323,6 +323,10 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
       chunk_steps: steps per compiled chunk (rounded to whole intervals); after
         each chunk the overflow bits are checked and, on overflow, the chunk is
         redone from its start with larger buffers (up to ``max_regrow`` times).
+        At each chunk's start, if the fastest particle would need a skin above
+        ``SUBSTEP_SKIN`` largest radii (three steps of its flight), the chunk runs
+        with each step split into the fewest sub-steps that bring it under
+        (a 100 m/s sphere at dt = 1e-5 s: 6 sub-steps); ordinary flows run one.
       checkpoint: a path: after a chunk, when ``checkpoint_every`` seconds of
         wall-clock time have passed since the last write, and at the end, the
         state (with its contact cache) is written there atomically by
@@ -333,7 +337,8 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
 
     Returns (final_state, records): records is a dict of NumPy arrays, with
     ``t`` and ``t_bins`` and the requested fields, plus ``info`` (worst
-    overlap in m, worst residual in m/s, the number of regrowths, mean sweeps
+    overlap in m, worst residual in m/s, the number of regrowths, the most
+    sub-steps per step (``max_substeps``), mean sweeps
     per step).  ``final_state.t`` is a float64 NumPy scalar, counted in steps
     (see below), ``final_state.contacts`` the contact cache.
 
@@ -387,27 +392,43 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
     chunks, regrow, done, sweeps_done = [], 0, 0, 0.0
     start_state = state
     worst_overlap, worst_res = 0.0, 0.0
+    n_walls = len(scene.walls.present())
+    subs, most_subs, sub_steps, floor = 1, 1, 0, 1
     while done < n_int:
         k = min(per_chunk, n_int - done)
-        st, rec, info = _rollout_jit(scene, params, start_state, solver, k * k_every,
-                                     record=record, every=k_every, checkpoint=False)
+        # a particle fast enough to need a skin above one radius is met by sub-steps,
+        # not by a skin that would put the whole pile into every neighbour list
+        m = max(floor, _substeps(start_state.v, scene.radius, solver.dt))
+        if m != subs:
+            subs = m
+            start_state = start_state.replace(contacts=allocate(
+                start_state.x, scene.radius, n_walls, solver.replace(dt=solver.dt / m), v=start_state.v))
+        most_subs = max(most_subs, subs)
+        sub = solver if subs == 1 else solver.replace(dt=solver.dt / subs)
+        st, rec, info = _rollout_jit(scene, params, start_state, sub, k * k_every * subs,
+                                     record=record, every=k_every * subs, checkpoint=False)
         bits = int(info["overflow"])
         if bits:
             regrow += 1
             if regrow > max_regrow:
                 raise ContactOverflowError(
-                    f"contact buffers overflowed ({describe_overflow(bits)}) {regrow} times. The skin grows "
-                    "to cover three steps of the fastest particle, so one very fast particle inflates every "
-                    "neighbour list: reduce dt; otherwise set Solver.max_neighbors/max_per_cell larger")
+                    f"contact buffers overflowed ({describe_overflow(bits)}) {regrow} times; set "
+                    "Solver.max_neighbors/max_per_cell/max_colors larger, or reduce dt")
+            # particles that sped up during the chunk (a pile starting to fall) set
+            # the sub-steps of its retry
+            floor = max(subs, _substeps(st.v, scene.radius, solver.dt))
+            if floor > subs:
+                continue
             old = _with_overflow(start_state.contacts, bits)
             start_state = start_state.replace(contacts=allocate(
-                start_state.x, scene.radius, len(scene.walls.present()), solver, old=old, v=start_state.v))
+                start_state.x, scene.radius, n_walls, sub, old=old, v=start_state.v))
             continue
-        sweeps_done += float(info["mean_sweeps"]) * k * k_every
+        sweeps_done += float(info["mean_sweeps"]) * k * k_every * subs
+        sub_steps += k * k_every * subs
         worst_overlap = max(worst_overlap, float(info["max_overlap"]))
         worst_res = max(worst_res, float(info["residual"]))
         chunks.append(jax.tree_util.tree_map(np.asarray, rec))
-        start_state = st
+        start_state, floor = st, 1
         done += k
         bar.update(k)
         if checkpoint is not None and done < n_int:
@@ -418,8 +439,21 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         checkpoint(start_state, n_int, final=True)
     records = _assemble(chunks, record, state, clock(k_every * np.arange(n_int + 1)), scene)
     records["info"] = {"max_overlap": worst_overlap, "max_residual": worst_res, "regrowths": regrow,
-                       "mean_sweeps": sweeps_done / max(n_steps, 1)}
+                       "mean_sweeps": sweeps_done / max(sub_steps, 1), "max_substeps": most_subs}
     return start_state, records
+
+
+SUBSTEP_SKIN = 1.0
+"""Largest skin, in units of the largest radius, that a fast particle may demand
+(three steps of its flight) before ``simulate`` splits each step into sub-steps."""
+
+
+def _substeps(v, radius, dt) -> int:
+    """Sub-steps per step so that three sub-steps of the fastest particle fit in
+    SUBSTEP_SKIN largest radii (1 for any ordinary flow)."""
+    vmax = float(np.max(np.linalg.norm(np.asarray(v, float), axis=-1), initial=0.0))
+    need = 3.0 * vmax * dt / (SUBSTEP_SKIN * float(np.max(np.asarray(radius, float))))
+    return max(1, int(math.ceil(need - 1e-9)))
 
 
 def _checkpointer(path, every_s, clock, k_every, t_end, dt, dtype):

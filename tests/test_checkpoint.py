@@ -26,7 +26,7 @@ CACHE_FIELDS = ("partner", "pn", "pt", "wpn", "wpt", "x_ref", "overflow")
 def _scene():
     """60 touching spheres (3 rows) on a floor between walls, with friction, shaken a little.
     The small skin makes the neighbour list rebuild every few tens of steps."""
-    scene, params, state = falling_pile("a", n=60, bottom=True, delta=0.0, v_rms=0.01, eps=0.5)
+    scene, params, state = falling_pile("a", n=60, bottom=True, delta=0.0, v_rms=0.01, eps=0.5, relaxed=False)
     return scene, params, state, jg.Solver(dt=DT, sweeps=10, skin=2e-6)
 
 

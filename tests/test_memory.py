@@ -12,7 +12,7 @@ import resource, sys
 import jaxgran as jg
 from jaxgran.scenes import falling_pile
 n_steps, n_rec = int(sys.argv[1]), int(sys.argv[2])
-scene, params, state = falling_pile("a", n=200, bottom=True)
+scene, params, state = falling_pile("a", n=200, bottom=True, relaxed=False)
 solver = jg.Solver(dt=1e-5, sweeps=2)
 every = n_steps // n_rec
 _, rec = jg.simulate(scene, params, state, solver, n_steps * solver.dt, record=("states", "impulse"),
