@@ -464,6 +464,20 @@ def test_a_run_resumed_from_its_final_state_ends_bit_for_bit_where_the_uninterru
         assert np.array_equal(getattr(second.contacts, f.name), getattr(whole.contacts, f.name)), f.name
 
 
+def test_an_ed_checkpoint_file_resumes_bit_for_bit(resumed, tmp_path):
+    """The first leg's state through ``io.save_checkpoint``/``load_checkpoint`` (npz, no pickle)."""
+    from jaxgran import io
+
+    (whole, _), (first, _), _ = resumed
+    path = io.save_checkpoint(tmp_path / "ed.npz", first)
+    loaded, _ = io.load_checkpoint(path)
+    assert isinstance(loaded.contacts, ed.EDState)
+    scene, params, _ = dense_box()
+    final, _ = ed.simulate(scene, params, loaded, T2, every=EVERY, record=ALL_RECORDS)
+    for f in ("x", "v", "omega"):
+        assert np.array_equal(getattr(final, f), getattr(whole, f)), f
+
+
 def test_a_resumed_run_records_bit_for_bit_what_the_uninterrupted_run_records_after_t1(resumed):
     (_, whole), _, (_, rec) = resumed
     k1 = round(T1 / EVERY)
