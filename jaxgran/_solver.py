@@ -36,15 +36,6 @@ same scalars bit for bit (the geometry is computed in a fixed (min, max) order
 and then only negated; IEEE negation, subtraction and sums are exactly
 antisymmetric or commutative), so the impulses on the two particles are exactly
 opposite.  A pass over one colour updates every particle at once, with no scatter.
-
-A sweep is one ``lax.scan`` over the passes, the walls first and then the
-colours, every pass the same loop body (a wall slot is a slot whose partner does
-not move).  Measured on XLA:CPU, this is faster than unrolled wall passes: XLA
-fuses straight-line passes into long chains and recomputes the earlier passes
-inside every later fusion, while a loop iteration materialises each pass's
-results.  The residual is taken once per sweep from the change of the impulses
-over the sweep (each slot is updated once per sweep, so this equals the largest
-correction of any pass), not by a reduction per pass.
 """
 
 from __future__ import annotations
@@ -54,7 +45,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._law import inv_mass, inv_masses, tangent as _tangent
+from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
 __all__ = ["Contacts", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "WALL_NORMALS"]
 
@@ -186,71 +177,41 @@ def wall_contacts(walls, skin, x, v, omega, radius, mass, q, params, dt, v_rest,
     return Contacts(i, valid, n, gap, r, jnp.zeros_like(r), wn, wt, tn, tt, impact, tau, un)
 
 
-def _rows(pairs: Contacts, walls: Contacts | None, params, dt):
-    """The walls and the colours stacked into one sequence of passes (walls first).
-
-    A wall slot is a pair slot whose partner does not move: its partner is the
-    particle itself and ``scale`` = 0 removes the partner's velocity.  One scan
-    over all passes keeps every pass a separate loop iteration, so XLA
-    materialises each pass's results instead of fusing the wall passes into one
-    chain that recomputes the earlier walls for every later use.  Per-slot
-    constants of the sweep are computed here, once per step.
-    """
-    cat = (lambda f: f(pairs)) if walls is None else (lambda f: jnp.concatenate([f(walls), f(pairs)]))
-    rows = Contacts(*(cat(lambda c, k=k: getattr(c, k)) for k in Contacts._fields))
-    dtype = pairs.gap.dtype
-    n_w = 0 if walls is None else walls.gap.shape[0]
-    per_row = lambda w, p: jnp.concatenate([jnp.full((n_w, 1), w, dtype), jnp.full((pairs.gap.shape[0], 1), p, dtype)])
-    scale = per_row(0.0, 1.0)
-    mu = per_row(params.mu_wall, params.mu) if walls is not None else jnp.full((pairs.gap.shape[0], 1), params.mu, dtype)
-    gap0 = rows.gap + 0.5 * dt * rows.un0
-    toi_wn = jnp.where(rows.impact, 0.5 * dt - rows.tau, 0) * rows.wn
-    return rows, (scale, mu, gap0, toi_wn)
-
-
-def _pass(vel, omg, w, pn, pt, qn, c: Contacts, k, inv_m, inv_i, friction, relax, dt):
+def _pass(vel, omg, w, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, relax, dt, pair):
     """One Gauss-Seidel pass over one colour (or one wall): every particle at once.
 
     ``vel`` (N, 2), ``omg`` (N,) and ``w`` (N, 2): velocities, spins and the
-    pseudo-velocity of the overlap correction; ``k``: the row constants of
-    ``_rows``.  Returns them updated and the slots' new impulses.
+    pseudo-velocity of the overlap correction.  Returns them updated, the slot's
+    new impulses and the largest velocity correction of the pass (m/s).
     """
-    scale, mu, gap0, toi_wn = k
     n = c.n
-    dv = vel - scale[:, None] * vel[c.partner]
+    dv = vel - vel[c.partner] if pair else vel
     un = _dot(dv, n)
-    pn_new = jnp.where(c.valid, jnp.maximum(0, pn + (c.target_n - un) / c.wn), 0)
     if friction:
-        ut = _dot(dv, _tangent(n)) - (c.r * omg + c.r_other * omg[c.partner])
-        bound = mu * pn_new
-        pt_new = jnp.where(c.valid, jnp.clip(pt + (c.target_t - ut) / c.wt, -bound, bound), 0)
+        spin = c.r * omg + c.r_other * omg[c.partner] if pair else c.r * omg
+        ut = _dot(dv, _tangent(n)) - spin
+        pn_new, pt_new = contact_impulse(un, ut, pn, pt, c.target_n, c.target_t, c.wn, c.wt, mu)
+        pt_new = jnp.where(c.valid, pt_new, 0)
     else:
-        pt_new = pt
+        pn_new, pt_new = jnp.maximum(0, pn + (c.target_n - un) / c.wn), pt
+    pn_new = jnp.where(c.valid, pn_new, 0)
     dpn = pn_new - pn
     # split impulse: remove part of the overlap predicted at the end of the step
-    gap_end = gap0 + 0.5 * dt * (un + c.wn * dpn) + toi_wn * pn_new
-    dwn = _dot(w - scale[:, None] * w[c.partner], n)
-    qn_new = jnp.maximum(0, qn + (-relax * jnp.minimum(gap_end, 0) / dt - dwn) / c.wn)
+    gap_end = (c.gap + 0.5 * dt * (c.un0 + un + c.wn * dpn)
+               + jnp.where(c.impact, 0.5 * dt - c.tau, 0) * c.wn * pn_new)
+    dw = w - w[c.partner] if pair else w
+    qn_new = jnp.maximum(0, qn + (-relax * jnp.minimum(gap_end, 0) / dt - _dot(dw, n)) / c.wn)
     qn_new = jnp.where(c.valid, qn_new, 0)
     w = w + ((qn_new - qn) * inv_m)[:, None] * n
+    res = jnp.abs(dpn) * c.wn
     imp = dpn[:, None] * n
     if friction:
         dpt = pt_new - pt
+        res = jnp.maximum(res, jnp.abs(dpt) * c.wt)
         imp = imp + dpt[:, None] * _tangent(n)
         omg = omg - c.r * dpt * inv_i
     vel = vel + inv_m[:, None] * imp
-    return vel, omg, w, pn_new, pt_new, qn_new
-
-
-def _residual(rows, old, new):
-    """Largest velocity correction of one sweep (m/s, max norm over contacts).
-
-    Each slot is updated once per sweep, so its correction in that sweep is
-    the change of its impulse over the sweep times its inverse mass: one
-    reduction per sweep instead of one per pass.
-    """
-    res = jnp.max(jnp.abs(new[0] - old[0]) * rows.wn, initial=0.0)
-    return jnp.maximum(res, jnp.max(jnp.abs(new[1] - old[1]) * rows.wt, initial=0.0))
+    return vel, omg, w, pn_new, pt_new, qn_new, jnp.max(res, initial=0.0)
 
 
 def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params, mass, radius, q,
@@ -259,48 +220,45 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
 
     ``warm`` = (pn, pt, wpn, wpt), the warm-start impulses, already applied to
     ``vel``/``omg`` by the caller.  Returns (vel, omg, w, impulses, residual,
-    sweeps done), impulses = (pn, pt, wpn, wpt); the residual is that of the
-    last sweep done.
+    sweeps done), impulses = (pn, pt, wpn, wpt).
     """
     inv_m = inv_mass(mass)
     inv_i = inv_m / (q * radius * radius)
-    rows, k = _rows(pairs, walls, params, dt)
-    n_w = 0 if walls is None else walls.gap.shape[0]
-    imp = (warm[0], warm[1]) if walls is None else (jnp.concatenate([warm[2], warm[0]]),
-                                                    jnp.concatenate([warm[3], warm[1]]))
-    imp = imp + (jnp.zeros_like(rows.gap),)
+    qp = jnp.zeros_like(pairs.gap)
+    qw = None if walls is None else jnp.zeros_like(walls.gap)
 
-    def sweep(st):
-        (vel, omg, w), (pn, pt, qn) = st
+    def sweep(carry):
+        (vel, omg, w), (pn, pt, wpn, wpt), (qp, qw), _, k = carry
+        res = jnp.zeros((), vel.dtype)
+        if walls is not None:
+            outs = []
+            for j in range(walls.gap.shape[0]):
+                cj = jax.tree_util.tree_map(lambda a: a[j], walls)
+                vel, omg, w, a1, a2, a3, r = _pass(vel, omg, w, wpn[j], wpt[j], qw[j], cj, params.mu_wall,
+                                                   inv_m, inv_i, friction, relax, dt, pair=False)
+                outs.append((a1, a2, a3))
+                res = jnp.maximum(res, r)
+            wpn, wpt, qw = (jnp.stack(z) for z in zip(*outs))
 
-        def one(cc, xs):
-            vel, omg, w, a1, a2, a3 = _pass(*cc, *xs, inv_m, inv_i, friction, relax, dt)
-            return (vel, omg, w), (a1, a2, a3)
+        def colour(cc, xs):
+            vel, omg, w, res = cc
+            c, pn_c, pt_c, q_c = xs
+            vel, omg, w, a1, a2, a3, r = _pass(vel, omg, w, pn_c, pt_c, q_c, c, params.mu,
+                                               inv_m, inv_i, friction, relax, dt, pair=True)
+            return (vel, omg, w, jnp.maximum(res, r)), (a1, a2, a3)
 
-        (vel, omg, w), out = jax.lax.scan(one, (vel, omg, w), (pn, pt, qn, rows, k))
-        return (vel, omg, w), out
+        (vel, omg, w, res), (pn, pt, qp) = jax.lax.scan(colour, (vel, omg, w, res), (pairs, pn, pt, qp))
+        return (vel, omg, w), (pn, pt, wpn, wpt), (qp, qw), res, k + 1
 
-    st = ((vel, omg, jnp.zeros_like(vel)), imp)
-    if tol > 0:
-        def body(carry, _):
-            st, res, n = carry
+    def body(carry, _):
+        if tol > 0:
+            done = carry[3] < tol
+            carry = jax.lax.cond(done, lambda c: c, sweep, carry)
+        else:
+            carry = sweep(carry)
+        return carry, None
 
-            def run(st):
-                new = sweep(st)
-                return new, _residual(rows, st[1], new[1]), n + 1
-
-            return jax.lax.cond(res < tol, lambda st: (st, res, n), run, st), None
-
-        big = jnp.asarray(jnp.inf, vel.dtype)
-        (st, res, n), _ = jax.lax.scan(body, (st, big, jnp.zeros((), jnp.int32)), None, length=sweeps)
-    else:
-        # a fixed number of sweeps: only the last one's residual is reported
-        if sweeps > 1:
-            st, _ = jax.lax.scan(lambda st, _: (sweep(st), None), st, None, length=sweeps - 1)
-        before = st[1]
-        st = sweep(st)
-        res, n = _residual(rows, before, st[1]), jnp.asarray(sweeps, jnp.int32)
-    (vel, omg, w), (pn, pt, _) = st
-    if walls is None:
-        return vel, omg, w, (pn, pt, warm[2], warm[3]), res, n
-    return vel, omg, w, (pn[n_w:], pt[n_w:], pn[:n_w], pt[:n_w]), res, n
+    big = jnp.asarray(jnp.inf, vel.dtype)
+    init = ((vel, omg, jnp.zeros_like(vel)), warm, (qp, qw), big, jnp.zeros((), jnp.int32))
+    ((vel, omg, w), imp, _, res, k), _ = jax.lax.scan(body, init, None, length=sweeps)
+    return vel, omg, w, imp, res, k
