@@ -1,5 +1,7 @@
 """Neighbour list, colouring and overflow: no contact is ever dropped silently."""
 
+import math
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -69,7 +71,7 @@ def test_simulate_regrows_overflowing_buffers_and_matches_a_roomy_run():
     np.testing.assert_allclose(np.asarray(f1.x), np.asarray(f2.x), rtol=0, atol=1e-9)
 
 
-def test_a_particle_outrunning_the_skin_is_flagged_and_handled():
+def test_a_particle_outrunning_the_skin_is_flagged_by_step_and_sub_stepped_by_simulate():
     scene = jg.Scene(radius=jnp.full(2, R), mass=jnp.full(2, M), gravity=(0.0, 0.0))
     state = jg.State(jnp.array([[0.0, 0.0], [0.05, 0.0]]), jnp.array([[100.0, 0.0], [0.0, 0.0]]), jnp.zeros(2))
     solver = jg.Solver(dt=1e-5, sweeps=2, skin=1e-4)
@@ -79,7 +81,8 @@ def test_a_particle_outrunning_the_skin_is_flagged_and_handled():
     fin, rec = jg.simulate(scene, jg.Params(eps=1.0), state.replace(contacts=cache), solver, 1e-3)
     # the fast sphere hit the resting one (elastic, equal masses: they swap velocities)
     np.testing.assert_allclose(np.asarray(fin.v), [[0.0, 0.0], [100.0, 0.0]], atol=1e-3)
-    assert rec["info"]["regrowths"] >= 1
+    # simulate splits the step so that three sub-steps of 100 m/s fit in one radius
+    assert rec["info"]["max_substeps"] == math.ceil(3 * 100.0 * 1e-5 / R - 1e-9)
 
 
 def test_warm_start_carries_lasting_impulses_across_a_rebuild():
