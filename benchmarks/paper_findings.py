@@ -34,6 +34,9 @@ import numpy as np
 
 from jaxgran import io, observables as ob, paper, scenes
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from readme_block import check_block, write_block  # noqa: E402
+
 BEGIN, END = "<!-- findings:begin -->", "<!-- findings:end -->"
 WINDOWS = np.round(np.arange(0.025, 0.0951, 0.005), 6)
 
@@ -83,27 +86,18 @@ def table(seeds, cd_runs, log) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_readme(path, text):
-    with open(path) as f:
-        readme = f.read()
-    if BEGIN not in readme or END not in readme:
-        raise SystemExit(f"{path} has no {BEGIN} ... {END} markers")
-    head, rest = readme.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    with io.atomic_write(path, "w") as f:
-        f.write(head + BEGIN + "\n" + text + END + tail)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=8, help="ED runs per preset (seeds 0..K-1)")
     ap.add_argument("--cd-runs", metavar="DIR", help="folder with run-<preset>-cd.npz from `jaxgran paper`")
     ap.add_argument("--write-readme", action="store_true", help="replace the table in README.md")
     args = ap.parse_args(argv)
+    if args.write_readme:   # fail before the runs, not after them
+        check_block(BEGIN, END)
     text = table(args.seeds, args.cd_runs, lambda s: print(s, file=sys.stderr))
     print(text)
     if args.write_readme:
-        write_readme(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "README.md"), text)
+        write_block(text, BEGIN, END)
 
 
 if __name__ == "__main__":

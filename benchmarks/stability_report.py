@@ -20,19 +20,18 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests", "hard"))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
 
 import cases  # noqa: E402
 
-from jaxgran.io import atomic_write  # noqa: E402
+from readme_block import README, check_block, replace_block, write_block  # noqa: E402
 
-README = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "README.md")
 BEGIN, END = "<!-- stability:begin -->", "<!-- stability:end -->"
 
 jax.config.update("jax_numpy_dtype_promotion", "strict")
@@ -54,19 +53,11 @@ def try_case(case, precision):
 
 def replace_between_markers(text: str, body: str) -> str:
     """``text`` with everything between the stability markers replaced by ``body``."""
-    pattern = re.compile(re.escape(BEGIN) + r".*?" + re.escape(END), re.S)
-    found = pattern.findall(text)
-    if len(found) != 1:
-        raise ValueError(f"README: expected exactly one {BEGIN} ... {END} block, found {len(found)}")
-    return pattern.sub(lambda _: f"{BEGIN}\n{body.rstrip()}\n{END}", text)
+    return replace_block(text, body, BEGIN, END)
 
 
 def write_readme(body: str, path: str = README) -> None:
-    with open(path, encoding="utf-8") as f:
-        text = f.read()
-    new = replace_between_markers(text, body)
-    with atomic_write(path, "w") as f:
-        f.write(new)
+    write_block(body, BEGIN, END, path)
 
 
 def main(argv=None):
@@ -78,8 +69,7 @@ def main(argv=None):
                     help="replace the table between the stability markers of README.md")
     args = ap.parse_args(argv)
     if args.write_readme:   # fail before the (long) run, not after it
-        with open(README, encoding="utf-8") as f:
-            replace_between_markers(f.read(), "")
+        check_block(BEGIN, END)
     t_start = time.perf_counter()
     names = args.cases.split(",") if args.cases else [n for n in cases.CASES
                                                        if args.slow or n not in cases.SLOW]

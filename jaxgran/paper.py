@@ -250,11 +250,9 @@ def _table(preset, n, t_end, dt, sweeps, tc, rows, spread):
     for k in dist:
         cells = [f"{r[k]:.4g}" for r in rows] + ([f"{spread[k]:.4g}"] if spread else [])
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
-    for name in ("fall", "wall_impulse", "transfer", "crack_t", "crack_z"):
-        if name.startswith("crack"):
-            cd, ed_ = f"crack_cd_{name[-1]}", f"crack_ed_{name[-1]}"
-        else:
-            cd, ed_ = f"{name}_cd", f"{name}_ed"
+    for name, cd, ed_ in (("fall", "fall_cd", "fall_ed"), ("wall_impulse", "wall_impulse_cd", "wall_impulse_ed"),
+                          ("transfer", "transfer_cd", "transfer_ed"), ("crack_t", "crack_cd_t", "crack_ed_t"),
+                          ("crack_z", "crack_cd_z", "crack_ed_z")):
         cells = [f"{r[cd]:.4g} / {r[ed_]:.4g}" for r in rows] + (["-"] if spread else [])
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
