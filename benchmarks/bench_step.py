@@ -44,7 +44,7 @@ def prepare(scene, params, state, solver):
     v_rest = 2.0 * float(np.hypot(*scene.gravity)) * solver.dt
     args = (x, v, omega, scene.radius, scene.mass, scene.q, params, solver.dt, v_rest)
     pairs = _solver.pair_contacts(cache, *args)
-    walls = _solver.wall_contacts(scene.walls, cache.skin, *args, scene.gravity)
+    walls = _solver.wall_contacts(scene.walls, cache.skin, x, cache.x_lo, *args[1:], scene.gravity)
     warm = (jnp.where(pairs.valid, cache.pn, 0), jnp.where(pairs.valid, cache.pt, 0),
             jnp.where(walls.valid, cache.wpn, 0), jnp.where(walls.valid, cache.wpt, 0))
     dv, dw = _apply(pairs, warm[0], warm[1], scene.mass, scene.radius, scene.q)

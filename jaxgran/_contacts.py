@@ -58,6 +58,8 @@ class ContactCache:
     wpn, wpt: (W, N) the same for the W present walls.
     x_ref:    (N, 2) positions at the last build.
     overflow: int32 bit mask of the last build (``OVERFLOW_*``).
+    x_lo:     (N, 2) the low-order part of the positions, x = state.x + x_lo,
+              kept in single precision only (zeros in double; see ``_stepping``).
     """
 
     partner: Any
@@ -67,6 +69,7 @@ class ContactCache:
     wpt: Any
     x_ref: Any
     overflow: Any
+    x_lo: Any
     skin: float = static()
     max_neighbors: int = static()
     max_per_cell: int = static()
@@ -182,8 +185,9 @@ def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, col
         pn = jnp.sum(jnp.where(same, old.pn[None], 0), axis=1)
         pt = jnp.sum(jnp.where(same, old.pt[None], 0), axis=1)
         wpn, wpt = old.wpn, old.wpt
+    x_lo = jnp.zeros_like(x) if old is None else old.x_lo
     return ContactCache(partner=partner, pn=pn, pt=pt, wpn=wpn, wpt=wpt, x_ref=x,
-                        overflow=jnp.asarray(bits, jnp.int32), skin=skin, max_neighbors=max_neighbors,
+                        overflow=jnp.asarray(bits, jnp.int32), x_lo=x_lo, skin=skin, max_neighbors=max_neighbors,
                         max_per_cell=max_per_cell, color_rounds=color_rounds)
 
 

@@ -47,7 +47,8 @@ import jax.numpy as jnp
 
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
-__all__ = ["Contacts", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "WALL_NORMALS"]
+__all__ = ["Contacts", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "WALL_NORMALS",
+           "compensated", "two_sum"]
 
 # inward unit normals (from the wall into the particle), in the order of WALL_NAMES
 WALL_NORMALS = {"left": (1.0, 0.0), "right": (-1.0, 0.0), "bottom": (0.0, 1.0), "top": (0.0, -1.0)}
@@ -113,6 +114,8 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     a, b = jnp.where(is_a, i, p), jnp.where(is_a, p, i)
     ra, rb = radius[a], radius[b]
     d = x[a] - x[b]
+    if compensated(x):
+        d = d + (cache.x_lo[a] - cache.x_lo[b])
     vab = v[a] - v[b]
     d2 = _dot(d, d)
     gap = _safe_norm(d, d2) - ra - rb
@@ -136,6 +139,22 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
                     tn, tt, impact, tau, un)
 
 
+def compensated(x) -> bool:
+    """Whether positions carry a low-order part (``ContactCache.x_lo``): in single
+    precision.  A float32 coordinate of 0.1 m resolves 7e-9 m, more than a resting
+    sphere's g dt^2 = 1e-9 m per step at dt = 1e-5 s, so without it the small
+    position corrections of a resting column round away while compressions do not,
+    and a tall column ratchets into overlap.  Static (decided by the dtype)."""
+    return jnp.dtype(x.dtype).itemsize < 8
+
+
+def two_sum(a, b):
+    """(s, e) with s = fl(a + b) and s + e = a + b exactly (Knuth's TwoSum)."""
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
 def _safe_norm(d, d2):
     ok = d2 > 0
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, d2, 1)), 0)
@@ -148,15 +167,20 @@ def _unit(d, d2):
     return jnp.where(ok[..., None], d * inv[..., None], jnp.array([0.0, 1.0], d.dtype))
 
 
-def wall_contacts(walls, skin, x, v, omega, radius, mass, q, params, dt, v_rest, gravity):
-    """Slots of the present walls, one per particle per wall, stacked (W, N)."""
+def wall_contacts(walls, skin, x, x_lo, v, omega, radius, mass, q, params, dt, v_rest, gravity):
+    """Slots of the present walls, one per particle per wall, stacked (W, N).
+
+    ``x_lo``: the low-order part of the positions (see ``compensated``)."""
     names = walls.present()
     n_p = x.shape[0]
     normals = jnp.array([WALL_NORMALS[w] for w in names], x.dtype)              # (W, 2)
     pos = jnp.array([getattr(walls, w) for w in names], x.dtype)                 # (W,)
     coord = jnp.array([0 if w in ("left", "right") else 1 for w in names])
     side = jnp.array([1.0 if w in ("left", "bottom") else -1.0 for w in names], x.dtype)
-    gap = side[:, None] * (x[:, coord].T - pos[:, None]) - radius[None, :]       # (W, N)
+    rel = x[:, coord].T - pos[:, None]                                            # (W, N)
+    if compensated(x):
+        rel = rel + x_lo[:, coord].T
+    gap = side[:, None] * rel - radius[None, :]
     n = jnp.broadcast_to(normals[:, None, :], (len(names), n_p, 2))
     t = _tangent(n)
     un = _dot(v[None], n)

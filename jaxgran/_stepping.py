@@ -19,7 +19,7 @@ import numpy as np
 from . import _contacts
 from ._contacts import ContactCache, allocate, build, needs_rebuild, describe_overflow
 from ._record import RECORDABLE, accumulate, empty_bins, step_observables
-from ._solver import gauss_seidel, pair_contacts, slot_impulse, wall_contacts
+from ._solver import compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum, wall_contacts
 from ._types import Params, Scene, Solver, State
 from ._validate import check_all, check_t_end, is_concrete
 
@@ -92,7 +92,7 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     v_rest = 2.0 * g_abs * dt   # approach slower than two steps of free fall is resting, not an impact
 
     pairs = pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest)
-    walls = (wall_contacts(scene.walls, cache.skin, x, v, omega, radius, mass, q, params, dt, v_rest, gravity)
+    walls = (wall_contacts(scene.walls, cache.skin, x, cache.x_lo, v, omega, radius, mass, q, params, dt, v_rest, gravity)
              if n_walls else None)
 
     # free flight, then the warm start: last step's impulses of contacts that persist
@@ -121,7 +121,11 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
         toiw = jnp.where(walls.impact, 0.5 * dt - walls.tau, 0)
         dxw, _ = _apply(walls, toiw * wpn, toiw * wpt, mass, radius, q)
         dx = dx + dxw
-    x_new = x + 0.5 * dt * (v + vel) + dx + dt * wpseudo
+    move = 0.5 * dt * (v + vel) + dx + dt * wpseudo
+    if compensated(x):
+        x_new, x_lo = two_sum(x, move + cache.x_lo)
+    else:
+        x_new, x_lo = x + move, cache.x_lo
 
     moved = jnp.max(jnp.sum((x_new - x) ** 2, axis=-1))
     overflow = cache.overflow | jnp.where(moved > (0.5 * cache.skin) ** 2, _contacts.OVERFLOW_SKIN, 0)
@@ -129,7 +133,7 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     keep = lambda imp, c: jnp.where(imp.impact, 0, c)
     cache = ContactCache(partner=cache.partner, pn=keep(pairs, pn), pt=keep(pairs, pt),
                          wpn=keep(walls, wpn) if n_walls else wpn, wpt=keep(walls, wpt) if n_walls else wpt,
-                         x_ref=cache.x_ref,
+                         x_ref=cache.x_ref, x_lo=x_lo,
                          overflow=overflow.astype(jnp.int32), skin=cache.skin, max_neighbors=cache.max_neighbors,
                          max_per_cell=cache.max_per_cell, color_rounds=cache.color_rounds)
     new_state = State(x=x_new, v=vel, omega=omg, t=state.t + dt, contacts=cache)

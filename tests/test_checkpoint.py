@@ -20,7 +20,7 @@ EVERY = 10            # steps per recording interval
 CHUNK = 50            # simulate's chunk_steps
 N1, N2 = 110, 210     # the interruption and the end, in steps; N1 is not a multiple of CHUNK
 RECORD = ("states", "impacts", "impulse", "wall_impulse")
-CACHE_FIELDS = ("partner", "pn", "pt", "wpn", "wpt", "x_ref", "overflow")
+CACHE_FIELDS = ("partner", "pn", "pt", "wpn", "wpt", "x_ref", "overflow", "x_lo")
 
 
 def _scene():

@@ -12,10 +12,5 @@ def test_a_sphere_10_times_larger_lands_on_small_ones_and_is_held(precision):
     assert_case(run(CASES["radius_1_10"]))
 
 
-def test_a_1000_times_heavier_sphere_is_held_by_the_pile_in_float64(x64):
-    assert_case(run(CASES["mass_1_1000"]))
-
-
-@pytest.mark.xfail(strict=True, reason="known float32 weakness: the heavy sphere sinks to 0.068 d overlap, above the 0.05 d bound; float64 passes")
-def test_a_1000_times_heavier_sphere_is_held_by_the_pile_in_float32():
+def test_a_1000_times_heavier_sphere_is_held_by_the_pile(precision):
     assert_case(run(CASES["mass_1_1000"]))

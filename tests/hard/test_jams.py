@@ -14,21 +14,13 @@ def test_exact_fit_row_between_walls_falls_freely_and_stays_straight(precision):
     assert_case(run(CASES["wedged_row"]))
 
 
-def test_column_on_frictionless_walls_puts_its_full_weight_on_the_floor_in_float64(x64):
+def test_column_on_frictionless_walls_puts_its_full_weight_on_the_floor(precision):
+    # float32 needs the positions' low-order part (ContactCache.x_lo): without it the column ratchets
+    # into 0.25 d of overlap and its floor carries 0.81 of the weight
     assert_case(run(CASES["column_mu_wall_0"]))
 
 
-@pytest.mark.xfail(strict=True, reason="known float32 weakness: a 100-high column compresses to 0.25 d overlap and the floor carries 0.81 of the weight; float64 passes")
-def test_column_on_frictionless_walls_puts_its_full_weight_on_the_floor_in_float32():
-    assert_case(run(CASES["column_mu_wall_0"]))
-
-
-def test_column_with_wall_friction_puts_between_janssen_and_full_weight_on_the_floor_in_float64(x64):
-    assert_case(run(CASES["column_mu_wall_0.5"]))
-
-
-@pytest.mark.xfail(strict=True, reason="known float32 weakness: a 100-high column on rough walls compresses to 0.07 d overlap; float64 passes")
-def test_column_with_wall_friction_puts_between_janssen_and_full_weight_on_the_floor_in_float32():
+def test_column_with_wall_friction_puts_between_janssen_and_full_weight_on_the_floor(precision):
     assert_case(run(CASES["column_mu_wall_0.5"]))
 
 
