@@ -26,7 +26,9 @@ the middle term puts each impact at its time of impact (so gradients see the
 impact time move with the initial conditions; a step-frozen impact gives the
 wrong derivative), and ``w`` is a pseudo-velocity (split impulse) that removes
 a fraction of any remaining overlap without touching the stored velocity, so
-overlap correction injects no kinetic energy.
+overlap correction injects no kinetic energy.  It acts on every candidate pair,
+also those the velocity solve leaves out, and may close a predicted gap only up to
+touching.
 
 Contacts are slots: colour c, particle i, partner ``partner[c, i]`` (see
 ``_contacts``); walls are one slot per particle per present wall.  In its slot a
@@ -59,6 +61,7 @@ class Contacts(NamedTuple):
 
     partner: jax.Array   # index of the other particle (pairs), or the particle itself (walls)
     valid: jax.Array     # slot takes part in this step's solve: an impact or a lasting contact
+    near: jax.Array      # slot takes part in the overlap correction: every candidate, whatever its velocity
     n: jax.Array         # (..., 2) unit normal from the partner (or wall) into this slot's particle
     gap: jax.Array       # surface separation at the start of the step, m (< 0: overlap)
     r: jax.Array         # radius of this slot's particle
@@ -108,7 +111,7 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     """
     n_p = x.shape[0]
     i = jnp.arange(n_p, dtype=jnp.int32)[None, :]
-    valid = cache.partner < n_p
+    valid = near = cache.partner < n_p
     p = jnp.where(valid, cache.partner, i)
     is_a = i < p
     a, b = jnp.where(is_a, i, p), jnp.where(is_a, p, i)
@@ -135,7 +138,7 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     zero = jnp.zeros_like(gap)
     tn, tt = _targets(un, ut, tau, impact, gap, zero, zero, params.eps, params.beta0, dt)
     sgn = jnp.where(is_a, 1.0, -1.0).astype(n.dtype)
-    return Contacts(p, valid, sgn[..., None] * n, gap, radius[i] + zero, radius[p], wn, wt,
+    return Contacts(p, valid, near, sgn[..., None] * n, gap, radius[i] + zero, radius[p], wn, wt,
                     tn, tt, impact, tau, un)
 
 
@@ -189,7 +192,7 @@ def wall_contacts(walls, skin, x, x_lo, v, omega, radius, mass, q, params, dt, v
     a_n, a_t = _dot(g, n), _dot(g, t)
     wn, wt = inv_masses(mass, jnp.inf, q)
     wn, wt = jnp.broadcast_to(wn, gap.shape), jnp.broadcast_to(wt, gap.shape)
-    valid = gap < skin
+    valid = near = gap < skin
     # time of impact under gravity: gap + un tau + a_n tau^2 / 2 = 0
     tau = jnp.where(gap <= 0, 0, _root(gap, un, 0.5 * a_n))
     impact = valid & (un < -v_rest) & (tau <= dt)
@@ -198,7 +201,7 @@ def wall_contacts(walls, skin, x, x_lo, v, omega, radius, mass, q, params, dt, v
     tn, tt = _targets(un, ut, tau, impact, gap, a_n, a_t, params.eps_wall, params.beta0_wall, dt)
     i = jnp.broadcast_to(jnp.arange(n_p, dtype=jnp.int32), gap.shape)
     r = jnp.broadcast_to(radius, gap.shape)
-    return Contacts(i, valid, n, gap, r, jnp.zeros_like(r), wn, wt, tn, tt, impact, tau, un)
+    return Contacts(i, valid, near, n, gap, r, jnp.zeros_like(r), wn, wt, tn, tt, impact, tau, un)
 
 
 def _pass(vel, omg, w, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, relax, dt, pair):
@@ -220,12 +223,16 @@ def _pass(vel, omg, w, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, rela
         pn_new, pt_new = jnp.maximum(0, pn + (c.target_n - un) / c.wn), pt
     pn_new = jnp.where(c.valid, pn_new, 0)
     dpn = pn_new - pn
-    # split impulse: remove part of the overlap predicted at the end of the step
+    # split impulse: remove part of the overlap predicted at the end of the step, and
+    # never close a candidate's predicted gap beyond touching -- for every candidate, also
+    # those left out of the velocity solve (a fast-separating overlapped pair could
+    # otherwise be pushed into deeper overlap by its neighbours' corrections)
     gap_end = (c.gap + 0.5 * dt * (c.un0 + un + c.wn * dpn)
                + jnp.where(c.impact, 0.5 * dt - c.tau, 0) * c.wn * pn_new)
+    target_w = -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
     dw = w - w[c.partner] if pair else w
-    qn_new = jnp.maximum(0, qn + (-relax * jnp.minimum(gap_end, 0) / dt - _dot(dw, n)) / c.wn)
-    qn_new = jnp.where(c.valid, qn_new, 0)
+    qn_new = jnp.maximum(0, qn + (target_w - _dot(dw, n)) / c.wn)
+    qn_new = jnp.where(c.near, qn_new, 0)
     w = w + ((qn_new - qn) * inv_m)[:, None] * n
     res = jnp.abs(dpn) * c.wn
     imp = dpn[:, None] * n

@@ -138,10 +138,11 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
                          max_per_cell=cache.max_per_cell, color_rounds=cache.color_rounds)
     new_state = State(x=x_new, v=vel, omega=omg, t=state.t + dt, contacts=cache)
 
-    overlap = jnp.max(jnp.where(pairs.valid, -pairs.gap, 0), initial=0.0)
+    # every candidate counts, also those the velocity solve leaves out this step
+    overlap = jnp.max(jnp.where(pairs.near, -pairs.gap, 0), initial=0.0)
     n_contacts = jnp.sum(pn > 0, dtype=jnp.int32) // 2
     if n_walls:
-        overlap = jnp.maximum(overlap, jnp.max(jnp.where(walls.valid, -walls.gap, 0), initial=0.0))
+        overlap = jnp.maximum(overlap, jnp.max(jnp.where(walls.near, -walls.gap, 0), initial=0.0))
         n_contacts = n_contacts + jnp.sum(wpn > 0, dtype=jnp.int32)
     info = {
         "n_contacts": n_contacts,

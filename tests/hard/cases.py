@@ -320,6 +320,26 @@ def expect_kinetic_gain_below(frac):
     return f
 
 
+def final_overlap(res):
+    """The deepest overlap of the final state (pairs and walls), in units of the smallest d."""
+    x, w, r = np.asarray(res.final.x, float), res.scene.walls, res.r
+    dist = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    ov = r[:, None] + r[None] - dist
+    np.fill_diagonal(ov, -np.inf)
+    worst = ov.max()
+    for pos, coord, side in ((w.left, 0, 1), (w.right, 0, -1), (w.bottom, 1, 1), (w.top, 1, -1)):
+        if pos is not None:
+            worst = max(worst, float(np.max(r - side * (x[:, coord] - pos))))
+    return max(float(worst), 0.0) / (2 * r.min())
+
+
+def expect_final_overlap_below(frac_d):
+    def f(res):
+        ov = final_overlap(res)
+        return ov <= frac_d, ov, f"deepest overlap at the end <= {frac_d:g} d"
+    return f
+
+
 def expect_contained(res):
     """Nothing tunnels through the walls: every centre ends inside the box, above the floor."""
     x, w = np.asarray(res.final.x, float), res.scene.walls
@@ -438,8 +458,10 @@ CASES = {c.name: c for c in [
          solver=jg.Solver(dt=1e-7, sweeps=20), expect=expect_braked(1.0)),
     # bad geometry
     Case("overlap_10pct", "10 % overlaps resolved; kinetic energy gained stays small",
-         _SQUEEZED, 0.02, 2e-4, overlap_tol=0.5, energy_tol=1.0,
+         _SQUEEZED, 0.02, 2e-4, overlap_tol=0.25, energy_tol=1.0,
          expect=expect_kinetic_gain_below(0.2)),
+    Case("overlap_10pct_gone", "10 % overlaps are gone at the end", _SQUEEZED, 0.02, 2e-4,
+         overlap_tol=0.25, energy_tol=1.0, expect=expect_final_overlap_below(0.01)),
     Case("overlap_10pct_no_growth", "10 % overlaps never grow during their removal",
          _SQUEEZED, 0.02, 2e-4, overlap_tol=0.1 + 1e-6, energy_tol=1.0),
     Case("touching_wall", "sphere exactly touching floor and wall stays put",
@@ -466,6 +488,6 @@ CASES = {c.name: c for c in [
 ]}
 
 # cases that run only in the slow job (minutes each, or known to end in an error after minutes)
-SLOW = ("projectile_100", "coarse_dt_long", "radius_1_10", "column_wide_slow")
+SLOW = ("projectile_100", "coarse_dt_long", "column_wide_slow")
 # cases the engine runs in float64 only
 FLOAT64_ONLY = tuple(name for name, c in CASES.items() if c.engine == "ed")

@@ -1,13 +1,8 @@
 """Size and mass disparity."""
 
-import pytest
-
 from cases import CASES, assert_case, run
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="finding (slow job, measured this session): a small sphere ends beyond a "
-                   "wall by 0.030 d in float32 and 0.012 d in float64, above the 0.01 d bound")
 def test_a_sphere_10_times_larger_lands_on_small_ones_and_is_held(precision):
     assert_case(run(CASES["radius_1_10"]))
 

@@ -10,8 +10,13 @@ def test_ten_percent_overlaps_are_removed_with_a_small_kinetic_energy_gain(preci
     assert_case(run(CASES["overlap_10pct"]))
 
 
-@pytest.mark.xfail(strict=True, reason="finding: removing 10 % overlaps in a squeezed pile lets overlaps grow "
-                   "to ~0.44 d before they shrink")
+def test_ten_percent_overlaps_are_gone_at_the_end(precision):
+    assert_case(run(CASES["overlap_10pct_gone"]))
+
+
+@pytest.mark.xfail(strict=True, reason="finding: in the first 7 steps (0.07 ms) the overlaps of the squeezed pile "
+                   "grow from 0.10 d to 0.21 d before they shrink (below 0.02 d by 0.4 ms): 20 cold sweeps of the "
+                   "split impulse cannot spread the whole block's dilation in one step")
 def test_ten_percent_overlaps_never_grow_while_they_are_removed(precision):
     assert_case(run(CASES["overlap_10pct_no_growth"]))
 
