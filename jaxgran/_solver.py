@@ -245,13 +245,34 @@ def _pass(vel, omg, w, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, rela
     return vel, omg, w, pn_new, pt_new, qn_new, jnp.max(res, initial=0.0)
 
 
+def _extrapolate(vel, omg, cur, prev, beta, pairs, walls, params, inv_m, inv_i, friction):
+    """Nesterov's step: impulses cur + beta (cur - prev), projected back onto the
+    Coulomb cone (P_n >= 0, |P_t| <= mu P_n), and the velocities moved with them.
+    Both slots of a pair extrapolate the same numbers, so momentum stays exact."""
+    def one(c, pn, pt, ppn, ppt, mu):
+        ypn = jnp.where(c.valid, jnp.maximum(0, pn + beta * (pn - ppn)), 0)
+        ypt = jnp.clip(pt + beta * (pt - ppt), -mu * ypn, mu * ypn) if friction else pt
+        return ypn, ypt, jnp.sum(slot_impulse(c, ypn - pn, ypt - pt), axis=0), -jnp.sum(c.r * (ypt - pt), axis=0)
+
+    (pn, pt, wpn, wpt), (ppn, ppt, pwpn, pwpt) = cur, prev
+    pn, pt, dv, dom = one(pairs, pn, pt, ppn, ppt, params.mu)
+    if walls is not None:
+        wpn, wpt, dv2, dom2 = one(walls, wpn, wpt, pwpn, pwpt, params.mu_wall)
+        dv, dom = dv + dv2, dom + dom2
+    vel = vel + inv_m[:, None] * dv
+    omg = omg + inv_i * dom if friction else omg
+    return vel, omg, (pn, pt, wpn, wpt)
+
+
 def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params, mass, radius, q,
-                 sweeps, tol, friction, relax, dt):
+                 sweeps, tol, friction, relax, dt, accelerate=False):
     """Sweep the walls and then the colours ``sweeps`` times (or until ``tol``).
 
     ``warm`` = (pn, pt, wpn, wpt), the warm-start impulses, already applied to
-    ``vel``/``omg`` by the caller.  Returns (vel, omg, w, impulses, residual,
-    sweeps done), impulses = (pn, pt, wpn, wpt).
+    ``vel``/``omg`` by the caller.  ``accelerate``: after sweep k < ``sweeps``
+    the impulses are extrapolated by k/(k+3) of their last change (Nesterov) and
+    projected back onto the cone; the last sweep is plain.  Returns (vel, omg,
+    w, impulses, residual, sweeps done), impulses = (pn, pt, wpn, wpt).
     """
     inv_m = inv_mass(mass)
     inv_i = inv_m / (q * radius * radius)
@@ -281,6 +302,16 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
         (vel, omg, w, res), (pn, pt, qp) = jax.lax.scan(colour, (vel, omg, w, res), (pairs, pn, pt, qp))
         return (vel, omg, w), (pn, pt, wpn, wpt), (qp, qw), res, k + 1
 
+    if accelerate:
+        plain = sweep
+
+        def sweep(carry):
+            (vel, omg, w), cur, qs, res, k = plain(carry[:5])
+            kf = k.astype(vel.dtype)
+            beta = jnp.where(k < sweeps, kf / (kf + 3), 0)
+            vel, omg, y = _extrapolate(vel, omg, cur, carry[5], beta, pairs, walls, params, inv_m, inv_i, friction)
+            return (vel, omg, w), y, qs, res, k, cur
+
     def body(carry, _):
         if tol > 0:
             done = carry[3] < tol
@@ -291,5 +322,7 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
 
     big = jnp.asarray(jnp.inf, vel.dtype)
     init = ((vel, omg, jnp.zeros_like(vel)), warm, (qp, qw), big, jnp.zeros((), jnp.int32))
-    ((vel, omg, w), imp, _, res, k), _ = jax.lax.scan(body, init, None, length=sweeps)
+    if accelerate:
+        init = init + (warm,)       # the previous sweep's impulses
+    ((vel, omg, w), imp, _, res, k, *_), _ = jax.lax.scan(body, init, None, length=sweeps)
     return vel, omg, w, imp, res, k

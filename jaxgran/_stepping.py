@@ -110,7 +110,7 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
 
     vel, omg, wpseudo, (pn, pt, wpn, wpt), res, nsweeps = gauss_seidel(
         v0, w0, pairs, walls, (pn, pt, wpn, wpt), params, mass, radius, q,
-        solver.sweeps, solver.tol, friction, solver.overlap_relax, dt)
+        solver.sweeps, solver.tol, friction, solver.overlap_relax, dt, solver.accelerate)
     if not friction:
         omg = omega
 

@@ -31,7 +31,7 @@ from ._types import Params, Scene, State, Walls
 
 __all__ = ["hex_lattice", "paper_index", "paper_number", "falling_pile", "PRESETS",
            "relaxed_cache_dir", "relaxed_file_name",
-           "PAPER_N", "bouncing_ball", "box_gas"]
+           "PAPER_N", "bouncing_ball", "box_gas", "zigzag_column", "janssen_floor_force"]
 
 PAPER_N = 1562
 """Number of spheres in the paper's simulations."""
@@ -255,6 +255,42 @@ def box_gas(n: int, *, d: float = 1e-3, packing: float = 0.3, v_rms: float = 0.1
     params = Params(eps=eps, mu=mu, beta0=beta0)
     state = State(x=jnp.asarray(x), v=jnp.asarray(v), omega=jnp.asarray(np.zeros(n)), t=0.0)
     return scene, params, state
+
+
+def zigzag_column(n: int, *, d: float = 1e-3, width_d: float = 1.5, gap_d: float = 0.0,
+                  eps: float = 0.5, mu: float = 0.5, beta0: float = 0.2, mu_wall: float = 0.0,
+                  density: float = 2500.0, g: float = 9.81):
+    """A column one sphere wide on a floor: ``(scene, params, state)``, at rest.
+
+    ``n`` spheres of diameter ``d`` touch the left and the right wall in turn (walls
+    ``width_d`` d apart, 1 < width_d < 2), neighbours ``gap_d`` d apart.  Each
+    sphere leans on the one below along a chain at angle theta from the vertical,
+    sin theta = width_d - 1, so with frictionless walls the floor carries the whole
+    weight and with wall friction mu_wall it tends to ``janssen_floor_force``.
+    """
+    n = _positive_int("n", n)
+    if not 1 < width_d < 2:
+        raise ValueError(f"width_d must be in (1, 2) diameters, got {width_d!r}")
+    if not gap_d >= 0:
+        raise ValueError(f"gap_d must be >= 0 diameters, got {gap_d!r}")
+    r, width = d / 2, width_d * d
+    s = width - d
+    dy = math.sqrt(((1 + gap_d) * d) ** 2 - s * s)
+    k = np.arange(n)
+    x = np.stack([np.where(k % 2, width - r, r), r + k * dy], 1)
+    scene = _spheres(n, r, density, Walls(left=0.0, right=float(width), bottom=0.0), (0.0, -float(g)))
+    params = Params(eps=eps, mu=mu, beta0=beta0, mu_wall=mu_wall)
+    state = State(x=jnp.asarray(x), v=jnp.asarray(np.zeros((n, 2))), omega=jnp.asarray(np.zeros(n)), t=0.0)
+    return scene, params, state
+
+
+def janssen_floor_force(n: int, width_d: float = 1.5, mu_wall: float = 0.5) -> float:
+    """Floor force of a tall ``zigzag_column`` over its weight once wall friction is fully
+    mobilised (Janssen's saturation): each sphere's weight m g goes to the walls, and the
+    chain carries at most F = m g / (2 mu_w sin theta), whose vertical part is
+    m g / (2 mu_w tan theta); over the weight n m g that is 1 / (2 n mu_w tan theta)."""
+    s = width_d - 1
+    return 1.0 / (2 * n * mu_wall * s / math.sqrt(1 - s * s))
 
 
 def _spheres(n, r, density, walls, gravity):

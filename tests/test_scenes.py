@@ -177,3 +177,18 @@ def test_box_gas_spheres_do_not_overlap_and_fill_the_requested_area_fraction():
     w = scene.walls
     assert np.sum(math.pi * r ** 2) / ((w.right - w.left) * (w.top - w.bottom)) == pytest.approx(0.4, rel=1e-5)
     assert np.all((x - r[:, None] >= 0) & (x + r[:, None] <= w.right))
+
+
+def test_zigzag_column_spheres_touch_their_neighbours_and_alternate_walls():
+    scene, _, state = scenes.zigzag_column(7, d=1e-3, width_d=1.6)
+    x = np.asarray(state.x, float)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(x, axis=0), axis=1), 1e-3, rtol=1e-6)
+    np.testing.assert_allclose(x[::2, 0], 0.5e-3, rtol=1e-6)
+    np.testing.assert_allclose(x[1::2, 0], 1.6e-3 - 0.5e-3, rtol=1e-6)
+    assert scene.walls.right == pytest.approx(1.6e-3) and scene.walls.bottom == 0.0
+
+
+@pytest.mark.parametrize("width_d", [1.0, 2.0, 0.5])
+def test_zigzag_column_width_outside_one_to_two_diameters_is_a_value_error(width_d):
+    with pytest.raises(ValueError, match="width_d"):
+        scenes.zigzag_column(5, width_d=width_d)

@@ -74,6 +74,11 @@ def test_zero_sweeps_are_rejected():
         jg.Solver(sweeps=2.5)
 
 
+def test_a_non_boolean_accelerate_is_rejected():
+    with pytest.raises(TypeError, match="accelerate"):
+        jg.Solver(accelerate=1)
+
+
 def test_end_time_before_the_state_time_is_rejected():
     state = ok()[2].replace(t=1.0)
     with pytest.raises(ValueError, match="t_end"):

@@ -32,6 +32,7 @@ G = 9.81
 MASS = RHO * 4.0 / 3.0 * math.pi * R ** 3  # 1 mm glass sphere, kg
 PILE_N = 200                               # the small pile: 10 rows of 20/19 in a 20.2 d box
 CD = jg.Solver(dt=1e-5, sweeps=20)
+TALL = jg.Solver(dt=1e-5, sweeps=60, accelerate=True)     # for piles ~1000 layers high
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,17 +231,8 @@ def wedged_row(n=10, mu=1.0):
 
 
 def zigzag_column(n, width=1.5 * D, gap=0.0, mu_wall=0.0, mu=0.5, eps=0.5):
-    """A column one sphere wide: ``n`` spheres alternately touching the left and the right
-    wall (walls ``width`` apart, d < width < 2 d), neighbours ``gap`` d apart, on a floor."""
-    def build():
-        s = width - D
-        dy = math.sqrt(((1 + gap) * D) ** 2 - s * s)
-        k = np.arange(n)
-        x = np.stack([np.where(k % 2, width - R, R), R + k * dy], 1)
-        walls = jg.Walls(left=0.0, right=float(width), bottom=0.0)
-        return (_scene(np.full(n, R), np.full(n, MASS), walls),
-                jg.Params(eps=eps, mu=mu, beta0=0.2, mu_wall=mu_wall), _jnp_state(x))
-    return build
+    """A column one sphere wide (``jaxgran.scenes.zigzag_column``), on a floor."""
+    return lambda: scenes.zigzag_column(n, d=D, width_d=width / D, gap_d=gap, eps=eps, mu=mu, mu_wall=mu_wall)
 
 
 def big_on_small(ratio=10.0):
@@ -374,20 +366,29 @@ def bottom_force(res):
 
 
 def janssen_saturation(res):
-    """Bottom force of the zigzag column when wall friction is fully mobilised, over the
-    column's weight: a chain at angle theta from the vertical (tan theta = s/h) carries
-    F_inf = m g / (2 mu_w sin theta), whose vertical part is m g / (2 mu_w tan theta)."""
+    """Janssen's saturation of the zigzag column's floor force, over its weight."""
     w = res.scene.walls.right - res.scene.walls.left
-    s = w - D
-    h = math.sqrt(D * D - s * s)
-    mu_w = float(res.params.mu_wall)
-    return MASS * G / (2 * mu_w * s / h) / (res.m.sum() * G)
+    return scenes.janssen_floor_force(len(res.m), w / D, float(res.params.mu_wall))
 
 
 def expect_full_weight(rtol):
     def f(res):
         b = bottom_force(res)
         return abs(b - 1) <= rtol, b, f"frictionless walls: floor carries the full weight within {rtol:g}"
+    return f
+
+
+def expect_settled_with_full_weight(rtol, ke_frac):
+    """Frictionless walls: the pile is at rest (final kinetic energy <= ``ke_frac`` E_ref)
+    and the floor carries its whole weight within ``rtol``, averaged over the recording
+    intervals of the run's second half (a settling pile still breathes by ~2 %)."""
+    def f(res):
+        wi = np.asarray(res.rec["wall_impulse"], float)
+        late = wi[len(wi) // 2:, 2, 1]
+        b = -float(np.mean(late)) / res.case.every / (res.m.sum() * G)
+        k = res.kinetic()[-1] / res.e_ref
+        return abs(b - 1) <= rtol and k <= ke_frac, b, (f"settles (final KE <= {ke_frac:g} E_ref) with the full "
+                                                       f"weight on the floor within {rtol:g}")
     return f
 
 
@@ -474,12 +475,18 @@ CASES = {c.name: c for c in [
          big_on_small(10.0), 0.03, 1e-3, overlap_tol=0.05, expect=expect_contained),
     Case("mass_1_1000", "a 1000x heavier sphere on top of the resting pile is held",
          heavy_on_top(1000.0), REST, 2e-4, overlap_tol=0.05, expect=expect_contained),
+    # tall piles need the accelerated sweeps: plain ones spread the weight like diffusion
+    # (O(H^2) sweeps for H layers) and a 1000-high column sinks into overlap (slow job)
+    Case("column_1000", "1000-high column, accelerated sweeps: floor carries the full weight",
+         zigzag_column(1000, gap=0.0, mu_wall=0.0), 0.03, 1e-2, solver=TALL,
+         record=("states", "wall_impulse"), expect=expect_settled_with_full_weight(0.02, 1e-4)),
     # the issue's 1000-layer column: 1000 rows of 20/19 touching spheres filling a 20 d box,
-    # frictionless walls (slow job only; not run in this session)
-    Case("column_wide_slow", "1000-layer, 19,500-sphere pile: floor carries the full weight",
+    # frictionless walls (slow job only)
+    Case("column_wide_slow", "1000-layer, 19,500-sphere pile, accelerated sweeps: floor carries the full weight",
          lambda: scenes.falling_pile("a", n=19500, bottom=True, delta=0.0, v_rms=0.0, width_d=20.0,
                                      mu_wall=0.0, relaxed=False),
-         0.02, 1e-3, record=("states", "wall_impulse"), expect=expect_full_weight(0.02)),
+         0.0075, 2.5e-3, solver=TALL, record=("states", "wall_impulse"),
+         expect=expect_settled_with_full_weight(0.02, 1e-4)),
     # the event-driven engine (float64 always, numba)
     Case("ed_dense_pile", "ED with the TC model on the resting pile: no overlap",
          resting(), 0.02, 1e-3, engine="ed", expect=expect_ed_no_overlap),
@@ -488,6 +495,6 @@ CASES = {c.name: c for c in [
 ]}
 
 # cases that run only in the slow job (minutes each, or known to end in an error after minutes)
-SLOW = ("projectile_100", "coarse_dt_long", "column_wide_slow")
+SLOW = ("projectile_100", "coarse_dt_long", "column_1000", "column_wide_slow")
 # cases the engine runs in float64 only
 FLOAT64_ONLY = tuple(name for name, c in CASES.items() if c.engine == "ed")

@@ -25,8 +25,10 @@ def test_column_with_wall_friction_puts_between_janssen_and_full_weight_on_the_f
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="finding (slow job, measured this session): after 0.02 s the floor of the "
-                   "1000-layer column carries only 0.30 of the weight, overlap 0.019 d; the run is probably too "
-                   "short for the weight to reach the floor through 1000 layers")
+def test_a_1000_high_column_with_accelerated_sweeps_puts_its_full_weight_on_the_floor(precision):
+    assert_case(run(CASES["column_1000"]))
+
+
+@pytest.mark.slow
 def test_tall_wide_column_settles_with_the_full_weight_on_the_floor(x64):
     assert_case(run(CASES["column_wide_slow"]))
