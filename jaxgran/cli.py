@@ -1,6 +1,6 @@
 """The ``jaxgran`` command line (also ``python -m jaxgran``).
 
-    jaxgran demo [--out DIR] [--t-end S] [--dt S] [--sweeps K] [--n N]
+    jaxgran demo [--out DIR] [--t-end S] [--dt S] [--sweeps K] [--accelerate] [--n N]
                  [--preset a|b] [--seed S] [--every S] [--x64] [--quiet]
 
     jaxgran paper (--figure K ... | --all) [--preset a|b] [--engine cd|ed] [--out DIR] ...
@@ -60,6 +60,10 @@ def _add_demo(sub):
                    help="time step in seconds (must divide --every)")
     p.add_argument("--sweeps", metavar="K", type=_positive(int, "--sweeps"), default=20,
                    help="Gauss-Seidel sweeps per time step")
+    p.add_argument("--accelerate", action="store_true",
+                   help="Nesterov-accelerated sweeps (jaxgran.Solver(accelerate=True)): they spread a "
+                        "pile's weight in O(H) sweeps for H layers instead of O(H^2); for piles of "
+                        "several hundred layers")
     p.add_argument("--n", metavar="N", type=_positive(int, "--n"), default=1562,
                    help="number of spheres (the paper: 1562; rows of 20 and 19)")
     p.add_argument("--preset", choices=("a", "b"), default="b",
@@ -102,7 +106,7 @@ def _run_demo(args, parser):
         scene, params, state = scenes.falling_pile(args.preset, n=args.n, seed=args.seed, bottom=False)
     except ValueError as e:
         parser.error(str(e))
-    solver = jaxgran.Solver(dt=args.dt, sweeps=args.sweeps)
+    solver = jaxgran.Solver(dt=args.dt, sweeps=args.sweeps, accelerate=args.accelerate)
     n_steps = _whole(args.t_end, args.dt)
     t0 = time.perf_counter()
     final, rec = jaxgran.simulate(scene, params, state, solver, args.t_end,
@@ -123,7 +127,8 @@ def _run_demo(args, parser):
     axes[1].set_box_aspect(1.0)
     png = io.atomic_savefig(axes[0].figure, os.path.join(args.out, "demo.png"), dpi=120)
     meta = {"command": "demo", "preset": args.preset, "n": args.n, "seed": args.seed, "t_end": args.t_end,
-            "dt": args.dt, "sweeps": args.sweeps, "every": args.every, "x64": args.x64,
+            "dt": args.dt, "sweeps": args.sweeps, "accelerate": args.accelerate, "every": args.every,
+            "x64": args.x64,
             "params": {k: float(getattr(params, k)) for k in
                        ("eps", "eps_wall", "mu", "mu_wall", "beta0", "beta0_wall")},
             "wall_seconds": wall, "jaxgran": jaxgran.__version__}

@@ -9,7 +9,7 @@ import pytest
 
 from jaxgran import cli, io
 
-DEMO_OPTIONS = ("--out", "--t-end", "--dt", "--sweeps", "--n", "--preset", "--seed", "--every", "--x64",
+DEMO_OPTIONS = ("--out", "--t-end", "--dt", "--sweeps", "--accelerate", "--n", "--preset", "--seed", "--every", "--x64",
                 "--quiet")
 
 
@@ -70,3 +70,10 @@ def test_python_m_jaxgran_runs_the_command_line():
                        env=dict(os.environ))
     assert r.returncode == 0, r.stderr
     assert "usage: jaxgran" in r.stdout and "--t-end" in r.stdout
+
+
+def test_demo_with_accelerate_runs_accelerated_sweeps_and_says_so(tmp_path, capsys):
+    out = tmp_path / "demo-acc"
+    assert cli.main(["demo", "--n", "40", "--t-end", "0.002", "--accelerate", "--out", str(out), "--quiet"]) == 0
+    _, _, meta = io.load_run(out / "demo.npz")
+    assert meta["accelerate"] is True
