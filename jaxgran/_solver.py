@@ -271,7 +271,8 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
     ``warm`` = (pn, pt, wpn, wpt), the warm-start impulses, already applied to
     ``vel``/``omg`` by the caller.  ``accelerate``: after sweep k < ``sweeps``
     the impulses are extrapolated by k/(k+3) of their last change (Nesterov) and
-    projected back onto the cone; the last sweep is plain.  Returns (vel, omg,
+    projected back onto the cone; the last sweep (the cap, or the first below
+    ``tol``) is plain.  Returns (vel, omg,
     w, impulses, residual, sweeps done), impulses = (pn, pt, wpn, wpt).
     """
     inv_m = inv_mass(mass)
@@ -308,7 +309,8 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
         def sweep(carry):
             (vel, omg, w), cur, qs, res, k = plain(carry[:5])
             kf = k.astype(vel.dtype)
-            beta = jnp.where(k < sweeps, kf / (kf + 3), 0)
+            last = (k >= sweeps) | (res < tol) if tol > 0 else k >= sweeps
+            beta = jnp.where(last, 0, kf / (kf + 3))
             vel, omg, y = _extrapolate(vel, omg, cur, carry[5], beta, pairs, walls, params, inv_m, inv_i, friction)
             return (vel, omg, w), y, qs, res, k, cur
 

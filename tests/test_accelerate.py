@@ -60,3 +60,13 @@ def test_accelerated_sweeps_carry_a_tall_column_that_plain_sweeps_let_sink(x64):
     fast, rec = _floor_force(jg.Solver(dt=1e-5, sweeps=12, accelerate=True))
     assert abs(fast - 1) < 0.02 and float(rec["info"]["max_overlap"]) < 0.01 * D
     assert abs(plain - 1) > 0.05
+
+
+def test_accelerated_sweeps_stop_early_at_the_tolerance_near_the_solution(x64):
+    # measured: 1.3e-11 m/s from the converged solution when the last correction is below 1e-12 m/s
+    scene, params, state = zigzag_column(30, mu=0.0, mu_wall=0.0)()
+    solver = jg.Solver(dt=1e-5, sweeps=5000, tol=1e-12, accelerate=True)
+    st, info = jg.step(scene, params, jg.init_contacts(scene, state, solver), solver)
+    assert int(info["sweeps"]) < 5000 and float(info["residual"]) < 1e-12
+    ref = _column_step(20000, False)
+    assert np.max(np.abs(np.asarray(st.v) - ref)) < 1e-6 * G * 1e-5

@@ -131,3 +131,13 @@ def test_tolerance_stops_at_the_first_sweep_whose_largest_correction_is_below_it
     early, _ = jg.step(scene, params, state, jg.Solver(dt=1e-5, sweeps=200, tol=tol))
     np.testing.assert_array_equal(np.asarray(early.v), np.asarray(fixed.v))
     np.testing.assert_array_equal(np.asarray(early.contacts.pn), np.asarray(fixed.contacts.pn))
+
+
+def test_float32_positions_accumulate_moves_below_their_resolution():
+    # 1e-10 m per step is 1/75 of a float32 ulp at x = 0.1 m: rounded alone, the sphere would never move
+    scene = jg.Scene(radius=jnp.array([R]), mass=jnp.array([M]), gravity=(0.0, 0.0))
+    state = jg.State(jnp.array([[0.1, 0.0]], jnp.float32), jnp.array([[1e-5, 0.0]], jnp.float32),
+                     jnp.array([0.0], jnp.float32))
+    fin, _ = jg.simulate(scene, jg.Params(eps=0.5, mu=0.0, beta0=-1.0), state, jg.Solver(dt=1e-5, sweeps=1), 1e-2)
+    ulp = float(np.spacing(np.float32(0.1)))
+    assert abs(float(fin.x[0, 0]) - (0.1 + 1e-5 * 1e-2)) <= ulp
