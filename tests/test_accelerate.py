@@ -5,6 +5,7 @@ import sys
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxgran as jg
 
@@ -54,6 +55,7 @@ def _floor_force(solver, n=300, t_end=0.03):
     return -float(np.asarray(rec["wall_impulse"])[-1, 2, 1]) / every / weight, rec
 
 
+@pytest.mark.slow
 def test_accelerated_sweeps_carry_a_tall_column_that_plain_sweeps_let_sink(x64):
     # 300 high at 12 sweeps: measured floor force / weight 1.000 accelerated, 0.29 plain
     plain, _ = _floor_force(jg.Solver(dt=1e-5, sweeps=12))
