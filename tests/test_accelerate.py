@@ -1,18 +1,13 @@
 """Accelerated (Nesterov-extrapolated) Gauss-Seidel sweeps: same solution, faster spreading."""
 
-import os
-import sys
-
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxgran as jg
+from jaxgran.scenes import zigzag_column
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "hard"))
-from cases import D, G, zigzag_column  # noqa: E402
-
-R, M = 5e-4, 1e-3
+R, M, D, G = 5e-4, 1e-3, 1e-3, 9.81
 
 
 def test_an_isolated_collision_is_unchanged_by_acceleration(x64):
@@ -29,7 +24,7 @@ def test_an_isolated_collision_is_unchanged_by_acceleration(x64):
 def _column_step(sweeps, accelerate):
     """End velocities of one cold-started step of a frictionless resting 30-high column: the
     unique solution of the step's problem, once converged."""
-    scene, params, state = zigzag_column(30, mu=0.0, mu_wall=0.0)()
+    scene, params, state = zigzag_column(30, mu=0.0, mu_wall=0.0)
     solver = jg.Solver(dt=1e-5, sweeps=sweeps, accelerate=accelerate)
     st, _ = jg.step(scene, params, jg.init_contacts(scene, state, solver), solver)
     return np.asarray(st.v)
@@ -48,7 +43,7 @@ def test_accelerated_sweeps_get_closer_to_the_solution_in_the_same_sweeps(x64):
 
 
 def _floor_force(solver, n=300, t_end=0.03):
-    scene, params, state = zigzag_column(n, mu_wall=0.0)()
+    scene, params, state = zigzag_column(n, mu_wall=0.0)
     every = 0.01
     _, rec = jg.simulate(scene, params, state, solver, t_end, record=("wall_impulse",), every=every)
     weight = float(np.sum(scene.mass)) * G
@@ -66,7 +61,7 @@ def test_accelerated_sweeps_carry_a_tall_column_that_plain_sweeps_let_sink(x64):
 
 def test_accelerated_sweeps_stop_early_at_the_tolerance_near_the_solution(x64):
     # measured: 1.3e-11 m/s from the converged solution when the last correction is below 1e-12 m/s
-    scene, params, state = zigzag_column(30, mu=0.0, mu_wall=0.0)()
+    scene, params, state = zigzag_column(30, mu=0.0, mu_wall=0.0)
     solver = jg.Solver(dt=1e-5, sweeps=5000, tol=1e-12, accelerate=True)
     st, info = jg.step(scene, params, jg.init_contacts(scene, state, solver), solver)
     assert int(info["sweeps"]) < 5000 and float(info["residual"]) < 1e-12
