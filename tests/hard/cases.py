@@ -358,10 +358,11 @@ def expect_row_falls_straight(res):
     return ok and spread < 1e-3, max(err, spread), "falls freely and stays straight: |drop/(g t^2/2) - 1| and y-spread/d <= 0.01, 1e-3"
 
 
-def bottom_force(res):
-    """Mean force on the floor over the last recording interval, in units of the column's weight."""
+def bottom_force(res, start=-1):
+    """Mean force on the floor over the recording intervals from ``start`` on (default: the
+    last one), in units of the column's weight."""
     wi = np.asarray(res.rec["wall_impulse"], float)        # (K, 4, 2), floor = index 2
-    f = -wi[-1, 2, 1] / res.case.every
+    f = -float(np.mean(wi[start:, 2, 1])) / res.case.every
     return f / (res.m.sum() * G)
 
 
@@ -383,9 +384,7 @@ def expect_settled_with_full_weight(rtol, ke_frac):
     and the floor carries its whole weight within ``rtol``, averaged over the recording
     intervals of the run's second half (a settling pile still breathes by ~2 %)."""
     def f(res):
-        wi = np.asarray(res.rec["wall_impulse"], float)
-        late = wi[len(wi) // 2:, 2, 1]
-        b = -float(np.mean(late)) / res.case.every / (res.m.sum() * G)
+        b = bottom_force(res, start=len(res.rec["wall_impulse"]) // 2)
         k = res.kinetic()[-1] / res.e_ref
         return abs(b - 1) <= rtol and k <= ke_frac, b, (f"settles (final KE <= {ke_frac:g} E_ref) with the full "
                                                        f"weight on the floor within {rtol:g}")
