@@ -10,8 +10,8 @@ is conserved exactly.
 
 Candidates are pairs closer than r_i + r_j + skin, found with a cell list sorted
 by cell key (unbounded domains allowed: a falling pile needs no bottom).  The
-list is rebuilt when some particle has moved more than skin/2 since the last
-build; impulses of pairs that persist across a rebuild are carried over
+list is rebuilt when the particles have moved more than skin/2 relative to each
+other since the last build (``relative_drift``); impulses of pairs that persist across a rebuild are carried over
 (warm start by contact identity).
 
 Every fixed-size buffer has an overflow bit (``OVERFLOW_*``); ``simulate`` checks
@@ -29,7 +29,7 @@ import numpy as np
 
 from ._types import _pytree, static
 
-__all__ = ["ContactCache", "allocate", "build", "needs_rebuild", "OVERFLOW_CELL",
+__all__ = ["ContactCache", "allocate", "build", "needs_rebuild", "rebuild_if_needed", "relative_drift", "OVERFLOW_CELL",
            "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
            "describe_overflow"]
 
@@ -165,8 +165,8 @@ def _color(nbr, max_colors, rounds):
     return colour, over
 
 
-def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, color_rounds, old=None):
-    """Build a ``ContactCache`` at positions ``x``; carry impulses over from ``old``."""
+def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds):
+    """(partner (C, N), overflow bits) of a build at ``x``: integers only."""
     n = x.shape[0]
     nbr, bits = _candidates(x, radius, skin, max_per_cell, max_neighbors)
     colour, over = _color(nbr, max_colors, color_rounds)
@@ -175,28 +175,81 @@ def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, col
     hit = colour[None, :, :] == cs[:, None, None]                      # (C, N, K)
     partner = jnp.max(jnp.where(hit, nbr[None], -1), axis=2)
     partner = jnp.where(partner < 0, n, partner).astype(jnp.int32)
+    return partner, jnp.asarray(bits, jnp.int32)
+
+
+def _warm_source(old_partner, partner):
+    """For each new slot (c, i): the old colour holding the same pair, C where it is new."""
+    n = partner.shape[1]
+    same = (old_partner[None, :, :] == partner[:, None, :]) & (partner[:, None, :] < n)   # (C, C_old, N)
+    return jnp.where(jnp.any(same, axis=1), jnp.argmax(same, axis=1), old_partner.shape[0]).astype(jnp.int32)
+
+
+def _carry(arr, src):
+    """``arr`` (C_old, N) gathered at the old colours ``src`` (C, N); 0 where new."""
+    return jnp.take_along_axis(jnp.concatenate([arr, jnp.zeros_like(arr[:1])]), src, axis=0)
+
+
+def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, color_rounds, old=None):
+    """Build a ``ContactCache`` at positions ``x``; carry impulses over from ``old``."""
+    n = x.shape[0]
+    partner, bits = _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds)
     dtype = x.dtype
     if old is None:
         pn = pt = jnp.zeros((max_colors, n), dtype)
         wpn = wpt = jnp.zeros((n_walls, n), dtype)
     else:
         # warm start by contact identity: same pair, whatever its new colour
-        same = (old.partner[None, :, :] == partner[:, None, :]) & (partner[:, None, :] < n)
-        pn = jnp.sum(jnp.where(same, old.pn[None], 0), axis=1)
-        pt = jnp.sum(jnp.where(same, old.pt[None], 0), axis=1)
+        src = _warm_source(old.partner, partner)
+        pn, pt = _carry(old.pn, src), _carry(old.pt, src)
         wpn, wpt = old.wpn, old.wpt
     x_lo = jnp.zeros_like(x) if old is None else old.x_lo
     return ContactCache(partner=partner, pn=pn, pt=pt, wpn=wpn, wpt=wpt, x_ref=x,
-                        overflow=jnp.asarray(bits, jnp.int32), x_lo=x_lo, skin=skin, max_neighbors=max_neighbors,
+                        overflow=bits, x_lo=x_lo, skin=skin, max_neighbors=max_neighbors,
                         max_per_cell=max_per_cell, color_rounds=color_rounds)
 
 
-_build_jit = jax.jit(build, static_argnums=(2, 3, 4, 5, 6, 7))
+def relative_drift(cache: ContactCache, x):
+    """Largest squared displacement since the last build, less the mean displacement:
+    pair distances change only by relative motion (walls are analytic), so a pile
+    falling as a block keeps its list; every pair distance has changed by less than
+    twice the root of this."""
+    d = x - cache.x_ref
+    d = d - jnp.mean(d, axis=0)
+    return jnp.max(jnp.sum(d * d, axis=-1), initial=0.0)
 
 
 def needs_rebuild(cache: ContactCache, x):
-    d = x - cache.x_ref
-    return jnp.max(jnp.sum(d * d, axis=-1)) > (0.5 * cache.skin) ** 2
+    return relative_drift(cache, x) > (0.5 * cache.skin) ** 2
+
+
+def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
+    """(cache, rebuilt): ``cache`` rebuilt at ``x`` when ``needs_rebuild``.
+
+    The decision is a ``while_loop`` of at most one trip over integer,
+    stop-gradient data, not a ``cond``: under ``vmap`` a ``cond`` turns into a
+    select that rebuilds every member at every step, while a batched
+    ``while_loop`` runs its body only when some member needs it (and keeps the
+    others' lists).  The warm-start impulses move by a gather outside the loop,
+    so reverse mode differentiates them and never the loop.
+    """
+    xs = jax.lax.stop_gradient(x)
+    args = (radius, cache.skin, cache.max_neighbors, cache.max_per_cell, cache.max_colors, cache.color_rounds)
+    n_colors, n = cache.partner.shape
+    keep = jnp.broadcast_to(jnp.arange(n_colors, dtype=jnp.int32)[:, None], (n_colors, n))
+
+    def body(carry):
+        partner, bits = _structure(xs, *args)
+        return False, partner, bits | cache.overflow, xs, _warm_source(cache.partner, partner), True
+
+    _, partner, bits, x_ref, src, rebuilt = jax.lax.while_loop(
+        lambda c: c[0], body, (needs_rebuild(cache, xs), cache.partner, cache.overflow, cache.x_ref, keep, False))
+    new = dataclasses.replace(cache, partner=partner, overflow=bits, x_ref=x_ref,
+                              pn=_carry(cache.pn, src), pt=_carry(cache.pt, src))
+    return new, rebuilt
+
+
+_build_jit = jax.jit(build, static_argnums=(2, 3, 4, 5, 6, 7))
 
 
 def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None) -> ContactCache:

@@ -268,6 +268,11 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
                  sweeps, tol, friction, relax, dt, accelerate=False):
     """Sweep the walls and then the colours ``sweeps`` times (or until ``tol``).
 
+    With ``tol`` > 0 the sweeps are a ``while_loop`` that stops at the first sweep
+    whose largest correction is below ``tol``: it costs only the sweeps done, and
+    supports forward-mode derivatives but not reverse mode (``jax.grad``); with
+    ``tol`` = 0 they are a fixed-length scan, differentiable both ways.
+
     ``warm`` = (pn, pt, wpn, wpt), the warm-start impulses, already applied to
     ``vel``/``omg`` by the caller.  ``accelerate``: after sweep k < ``sweeps``
     the impulses are extrapolated by k/(k+3) of their last change (Nesterov) and
@@ -314,17 +319,14 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
             vel, omg, y = _extrapolate(vel, omg, cur, carry[5], beta, pairs, walls, params, inv_m, inv_i, friction)
             return (vel, omg, w), y, qs, res, k, cur
 
-    def body(carry, _):
-        if tol > 0:
-            done = carry[3] < tol
-            carry = jax.lax.cond(done, lambda c: c, sweep, carry)
-        else:
-            carry = sweep(carry)
-        return carry, None
-
     big = jnp.asarray(jnp.inf, vel.dtype)
     init = ((vel, omg, jnp.zeros_like(vel)), warm, (qp, qw), big, jnp.zeros((), jnp.int32))
     if accelerate:
         init = init + (warm,)       # the previous sweep's impulses
-    ((vel, omg, w), imp, _, res, k, *_), _ = jax.lax.scan(body, init, None, length=sweeps)
+    if tol > 0:
+        # a converged step stops sweeping (under vmap: when its last member has)
+        out = jax.lax.while_loop(lambda c: (c[4] < sweeps) & (c[3] >= tol), sweep, init)
+    else:
+        out, _ = jax.lax.scan(lambda c, _: (sweep(c), None), init, None, length=sweeps)
+    (vel, omg, w), imp, _, res, k = out[:5]
     return vel, omg, w, imp, res, k

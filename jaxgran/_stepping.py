@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _contacts
-from ._contacts import ContactCache, allocate, build, needs_rebuild, describe_overflow
+from ._contacts import ContactCache, allocate, describe_overflow, rebuild_if_needed
 from ._record import RECORDABLE, accumulate, empty_bins, step_observables
 from ._solver import compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum, wall_contacts
 from ._types import Params, Scene, Solver, State
@@ -79,12 +79,7 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     n_walls = len(scene.walls.present())
     radius, mass, q = scene.radius, scene.mass, scene.q
 
-    rebuild = needs_rebuild(cache, x)
-    cache = jax.lax.cond(
-        rebuild,
-        lambda c: build(x, radius, n_walls, c.skin, c.max_neighbors, c.max_per_cell, c.max_colors,
-                        c.color_rounds, old=c),
-        lambda c: c, cache)
+    cache, rebuild = rebuild_if_needed(cache, x, radius, n_walls)
 
     gravity = scene.gravity
     has_gravity = any(g != 0.0 for g in gravity)
@@ -127,7 +122,9 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     else:
         x_new, x_lo = x + move, cache.x_lo
 
-    moved = jnp.max(jnp.sum((x_new - x) ** 2, axis=-1))
+    step_d = x_new - x
+    step_d = step_d - jnp.mean(step_d, axis=0)            # relative motion, as for the rebuild
+    moved = jnp.max(jnp.sum(step_d * step_d, axis=-1), initial=0.0)
     overflow = cache.overflow | jnp.where(moved > (0.5 * cache.skin) ** 2, _contacts.OVERFLOW_SKIN, 0)
     # warm start lasting contacts only: an impact does not repeat in the next step
     keep = lambda imp, c: jnp.where(imp.impact, 0, c)

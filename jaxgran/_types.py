@@ -161,10 +161,12 @@ class Solver:
     sweeps:   Gauss-Seidel sweeps per step (the cap when ``tol`` > 0).
     tol:      stop sweeping when the largest velocity correction of a sweep,
               over all contacts, is below ``tol`` (m/s); 0 runs every sweep.
-              Early exit is a frozen update inside a fixed-length loop, so it
-              stays differentiable.
+              The sweeps are then a ``while_loop``: a converged step costs only
+              the sweeps it did, forward-mode derivatives work, reverse mode
+              (``jax.grad``) does not -- differentiate with ``tol`` = 0.
     skin:     neighbour-list margin in metres; ``None`` means 0.2 of the largest
-              diameter.  The list is rebuilt when a particle has moved skin/2.
+              diameter.  The list is rebuilt when the particles have moved
+              skin/2 relative to each other (less the mean displacement).
     friction: whether tangential impulses and rotation are compiled in.  ``None``
               infers it from concrete ``Params`` (off when mu = mu_wall = 0 or
               beta0 = beta0_wall = -1 everywhere); under ``jit``/``vmap``/``grad``

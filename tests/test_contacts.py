@@ -98,3 +98,18 @@ def test_warm_start_carries_lasting_impulses_across_a_rebuild():
     weight = M * 9.81 * 1e-5                      # impulse of one sphere's weight over a step
     assert np.isclose(float(np.max(np.asarray(old.pn))), weight, rtol=1e-2)
     np.testing.assert_array_equal(np.sort(np.asarray(rebuilt.pn).ravel()), np.sort(np.asarray(old.pn).ravel()))
+
+
+def test_a_pile_moving_as_a_block_keeps_its_neighbour_list():
+    x, r = packing(100)
+    n = len(x)
+    scene = jg.Scene(radius=jnp.array(r), mass=jnp.full(n, M), gravity=(0.0, -9.81))
+    solver = jg.Solver(dt=1e-5, sweeps=2)
+    state = jg.init_contacts(scene, jg.State(jnp.array(x), jnp.zeros((n, 2)), jnp.zeros(n)), solver)
+    skin = state.contacts.skin
+    moved = state.replace(x=state.x + jnp.array([3.0 * skin, -5.0 * skin]))    # far beyond skin/2, rigidly
+    _, info = jg.step(scene, jg.Params(eps=0.5), moved, solver)
+    assert not bool(info["rebuilt"])
+    one = moved.x.at[0].add(jnp.array([0.6 * skin, 0.0]))                    # one sphere alone: relative motion
+    _, info = jg.step(scene, jg.Params(eps=0.5), moved.replace(x=one), solver)
+    assert bool(info["rebuilt"])
