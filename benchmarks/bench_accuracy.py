@@ -23,7 +23,8 @@ import jaxgran as jg
 from jaxgran._stepping import _step
 from jaxgran.scenes import bouncing_ball
 
-from scenes import D, best_time, column, compiled, paper_scene, setup
+from harness import best_time, compiled, setup
+from problems import D, column, paper_scene
 
 G = 9.81
 H0 = 10 * D            # drop height of (b), gap to the floor

@@ -10,7 +10,8 @@ import re
 
 import jaxgran as jg
 
-from scenes import best_times, compiled, paper_scene, setup
+from harness import best_times, compiled, setup
+from problems import paper_scene
 
 ALL = ("impacts", "impulse", "states", "wall_impulse")
 

@@ -31,7 +31,8 @@ from jaxgran import _solver
 from jaxgran._contacts import build, needs_rebuild
 from jaxgran._stepping import _apply, _step
 
-from scenes import best_times, compiled, paper_scene, setup
+from harness import best_times, compiled, setup
+from problems import paper_scene
 
 
 def prepare(scene, params, state, solver):

@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ._run import RECORDABLE
 from ._solver import slot_impulse
-from ._types import WALL_NAMES
+from ._walls import WALL_NAMES
 
 __all__ = ["RECORDABLE", "empty_bins", "accumulate", "step_observables"]
-
-RECORDABLE = ("states", "impacts", "impulse", "wall_impulse")
 
 
 def empty_bins(record, scene, dtype):

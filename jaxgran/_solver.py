@@ -52,8 +52,7 @@ from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 __all__ = ["Contacts", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "WALL_NORMALS",
            "compensated", "two_sum"]
 
-# inward unit normals (from the wall into the particle), in the order of WALL_NAMES
-WALL_NORMALS = {"left": (1.0, 0.0), "right": (-1.0, 0.0), "bottom": (0.0, 1.0), "top": (0.0, -1.0)}
+from ._walls import WALL_NORMALS  # noqa: E402 (inward unit normals, in the order of WALL_NAMES)
 
 
 class Contacts(NamedTuple):

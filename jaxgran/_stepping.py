@@ -8,9 +8,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import sys
 import time
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +16,9 @@ import numpy as np
 
 from . import _contacts
 from ._contacts import ContactCache, allocate, build, needs_rebuild, describe_overflow
-from ._record import RECORDABLE, accumulate, empty_bins, step_observables
+from . import _run
+from ._record import accumulate, empty_bins, step_observables
+from ._run import RECORDABLE, normalise_record as _normalise_record
 from ._solver import compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum, wall_contacts
 from ._types import Params, Scene, Solver, State
 from ._validate import check_all, check_t_end, is_concrete
@@ -258,52 +258,7 @@ def _or_reduce(a):
     return jax.lax.reduce(a, jnp.zeros((), a.dtype), jax.lax.bitwise_or, tuple(range(a.ndim)))
 
 
-def _normalise_record(record):
-    if isinstance(record, str):
-        record = (record,)
-    record = tuple(record)
-    bad = [r for r in record if r not in RECORDABLE]
-    if bad:
-        raise ValueError(f"record: unknown name(s) {bad}; choose from {sorted(RECORDABLE)}")
-    return tuple(sorted(set(record)))
-
-
 _rollout_jit = jax.jit(rollout, static_argnames=("solver", "n_steps", "record", "every", "checkpoint"))
-
-
-class _Progress:
-    """A minimal text progress bar on stderr (no dependency)."""
-
-    def __init__(self, total, enabled):
-        self.total, self.enabled, self.t0, self.done = total, enabled, time.time(), 0
-
-    def update(self, k):
-        self.done += k
-        if not self.enabled:
-            return
-        frac = self.done / max(self.total, 1)
-        bar = "#" * int(30 * frac)
-        el = time.time() - self.t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {el:6.1f}s elapsed, {eta:6.1f}s left")
-        sys.stderr.flush()
-        if self.done >= self.total:
-            sys.stderr.write("\n")
-
-
-def _clock(t0: float, dt: float):
-    """simulate's clock, in float64 on the host: t(k) after k steps from t0.
-
-    When t0 is a whole number n0 of steps (within a thousandth of a step, so a
-    float32-rounded time counts), t(k) = (n0 + k) dt exactly: it depends on the
-    step count only, so a run resumed at t1 reproduces the times of an
-    uninterrupted run bit for bit.  Otherwise t(k) = t0 + k dt.
-    """
-    s = t0 / dt
-    n0 = round(s)
-    if abs(s - n0) <= 1e-3:
-        return lambda k: (n0 + np.asarray(k, np.float64)) * dt
-    return lambda k: t0 + np.asarray(k, np.float64) * dt
 
 
 def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: float, *,
@@ -341,10 +296,11 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         run records from the checkpoint's time on.
 
     Returns (final_state, records): records is a dict of NumPy arrays, with
-    ``t`` and ``t_bins`` and the requested fields, plus ``info`` (worst
-    overlap in m, worst residual in m/s, the number of regrowths, the most
-    sub-steps per step (``max_substeps``), mean sweeps
-    per step).  ``final_state.t`` is a float64 NumPy scalar, counted in steps
+    ``t`` and ``t_bins`` and the requested fields, plus ``info``
+    (``max_overlap``, the worst overlap in m, and ``wall_time_s``, as for every
+    engine; ``max_residual`` in m/s, ``regrowths``, ``max_substeps`` (the most
+    sub-steps per step) and ``mean_sweeps`` per step); the layout is
+    ``jaxgran._run``'s, the same as ``jaxgran.ed.simulate``'s.  ``final_state.t`` is a float64 NumPy scalar, counted in steps
     (see below), ``final_state.contacts`` the contact cache.
 
     Resuming is exact: ``simulate`` from 0 to t2 and ``simulate`` from 0 to t1
@@ -362,24 +318,8 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
     _check(scene, params, state, solver)
     check_t_end(state, t_end)
     record = _normalise_record(record)
-    t0 = float(state.t)
-    clock = _clock(t0, solver.dt)
-    total = (float(t_end) - t0) / solver.dt
-    n_steps = int(round(total))
-    # a float32 clock drifts by a few ulps over a run: accept a thousandth of a step
-    if abs(n_steps - total) > 1e-3:
-        raise ValueError(f"(t_end - t) = {float(t_end) - t0!r} s is not a whole number of steps dt = {solver.dt!r}")
-    if every is None:
-        k_every = max(n_steps, 1)
-    else:
-        if not every > 0:
-            raise ValueError(f"every must be > 0 s, got {every!r}")
-        ke = every / solver.dt
-        k_every = int(round(ke))
-        if k_every < 1 or abs(k_every - ke) > 1e-6 * ke:
-            raise ValueError(f"every = {every!r} s must be a whole multiple of dt = {solver.dt!r} s")
-        if n_steps % k_every:
-            raise ValueError(f"every = {every!r} s must divide the run length {float(t_end) - t0!r} s")
+    grid = _run.time_grid(state.t, t_end, every, dt=solver.dt)
+    clock, k_every, n_int, n_steps = grid.time_at, grid.per_interval, grid.n_intervals, grid.n_ticks
     state = _ensure_cache(scene, state, solver)
     # decide the effects while the parameters are still concrete
     solver = solver.replace(friction=friction_on(solver, params))
@@ -393,7 +333,8 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         progress = n_steps > 20 * chunk_steps
     if checkpoint is not None:
         checkpoint = _checkpointer(checkpoint, checkpoint_every, clock, k_every, float(t_end), solver.dt, dtype)
-    bar = _Progress(n_int, progress)
+    bar = _run.Progress(n_int, progress)
+    wall_start = time.perf_counter()
     chunks, regrow, done, sweeps_done = [], 0, 0, 0.0
     start_state = state
     worst_overlap, worst_res = 0.0, 0.0
@@ -442,10 +383,11 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
     start_state = start_state.replace(t=np.float64(clock(n_steps)))
     if checkpoint is not None:
         checkpoint(start_state, n_int, final=True)
-    records = _assemble(chunks, record, state, clock(k_every * np.arange(n_int + 1)), scene)
-    records["info"] = {"max_overlap": worst_overlap, "max_residual": worst_res, "regrowths": regrow,
-                       "mean_sweeps": sweeps_done / max(sub_steps, 1), "max_substeps": most_subs}
-    return start_state, records
+    info = {"max_overlap": worst_overlap, "wall_time_s": time.perf_counter() - wall_start,
+            "max_residual": worst_res, "regrowths": regrow, "mean_sweeps": sweeps_done / max(sub_steps, 1),
+            "max_substeps": most_subs}
+    states, bins = _run.join_chunks(chunks, record, state, scene.radius.shape[0])
+    return start_state, _run.assemble(record, grid.edges(), info, states=states, bins=bins)
 
 
 SUBSTEP_SKIN = 1.0
@@ -482,17 +424,3 @@ def _checkpointer(path, every_s, clock, k_every, t_end, dt, dtype):
 
 def _with_overflow(cache, bits):
     return dataclasses.replace(cache, overflow=jnp.asarray(int(cache.overflow) | bits, jnp.int32))
-
-
-def _assemble(chunks, record, state0, t_bins, scene):
-    out: dict[str, Any] = {"t_bins": t_bins}
-    cat = (lambda key: np.concatenate([c[key] for c in chunks], axis=0)) if chunks else None
-    if "states" in record:
-        out["t"] = out["t_bins"].copy()
-        for key, arr in (("x", state0.x), ("v", state0.v), ("omega", state0.omega)):
-            first = np.asarray(arr)[None]
-            out[key] = np.concatenate([first, cat(key)], axis=0) if chunks else first
-    for key in ("impacts", "impulse", "wall_impulse"):
-        if key in record:
-            out[key] = cat(key) if chunks else np.zeros((0,) + np.shape(empty_bins((key,), scene, np.float32)[key]))
-    return out

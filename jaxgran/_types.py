@@ -18,24 +18,29 @@ from typing import Any, Optional
 import jax
 import jax.numpy as jnp
 
-__all__ = ["Params", "Walls", "Scene", "State", "Solver", "WALL_NAMES"]
+from ._walls import WALL_NAMES
 
-WALL_NAMES = ("left", "right", "bottom", "top")
+__all__ = ["Params", "Walls", "Scene", "State", "Solver", "WALL_NAMES", "pytree_dataclass", "static"]
 
 
-def _pytree(cls):
-    """Register a dataclass: fields with ``metadata={'static': True}`` are meta."""
+def pytree_dataclass(cls):
+    """Register a dataclass as a pytree: fields made with ``static()`` are meta
+    (hashed into the jit cache key), all others are traced data."""
     fields = dataclasses.fields(cls)
     meta = [f.name for f in fields if f.metadata.get("static", False)]
     data = [f.name for f in fields if not f.metadata.get("static", False)]
     return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
 
 
+_pytree = pytree_dataclass   # the old private name, until _contacts.py imports the public one
+
+
 def static(**kw):
+    """A dataclass field that is static (pytree meta) in ``pytree_dataclass``."""
     return dataclasses.field(metadata={"static": True}, **kw)
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Params:
     """The paper's three-parameter impulse law, for particle and wall contacts.
@@ -67,7 +72,7 @@ class Params:
         return dataclasses.replace(self, **kw)
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Walls:
     """Flat, axis-aligned walls; positions in metres, ``None`` means absent.
@@ -90,7 +95,7 @@ class Walls:
         return dataclasses.replace(self, **kw)
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Scene:
     """What is simulated: particle sizes and masses, walls, gravity, inertia factor.
@@ -128,7 +133,7 @@ class Scene:
         return dataclasses.replace(self, **kw)
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class State:
     """The dynamical state.
@@ -152,7 +157,7 @@ class State:
         return dataclasses.replace(self, **kw)
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Solver:
     """Settings of the contact-dynamics solver (all static).

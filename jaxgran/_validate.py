@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 import jax
 
-from ._types import WALL_NAMES, Params, Scene, State
+from ._types import Params, Scene, State
+from ._walls import WALL_AXES, WALL_NAMES
 
 __all__ = ["is_concrete", "check_params", "check_scene", "check_state", "check_t_end", "check_all"]
 
@@ -104,7 +105,7 @@ def check_state(scene: Scene, state: State) -> None:
                 raise ValueError(f"State.{f} must be finite; NaN/Inf at index {tuple(int(i) for i in idx)}")
     if is_concrete(state.x) and is_concrete(scene.radius):
         x, w = np.asarray(state.x, float), scene.walls
-        for name, axis, sign in (("left", 0, 1), ("right", 0, -1), ("bottom", 1, 1), ("top", 1, -1)):
+        for name, (axis, sign) in WALL_AXES.items():
             pos = getattr(w, name)
             if pos is None:
                 continue

@@ -20,11 +20,7 @@ import time
 
 __all__ = ["main", "build_parser", "DEMO_T_END"]
 
-# The paper's Fig. 1b shows the pile up to 0.068 s.  On the shared 2-core development
-# machine the default demo (1562 spheres, dt = 1e-5 s, 20 sweeps, float32, 5000 steps)
-# took 98 s wall, of which simulate 93 s (53 steps/s including compilation), so the
-# default is the full 0.05 s.
-DEMO_T_END = 0.05
+DEMO_T_END = 0.05   # s; the paper's Fig. 1b shows the pile up to 0.068 s
 DEMO_EVERY = 1e-3
 
 
@@ -82,9 +78,11 @@ def _add_demo(sub):
 
 
 def _whole(a, b):
-    """a / b if it is (numerically) a whole number >= 1, else None."""
-    k = round(a / b)
-    return k if k >= 1 and abs(k - a / b) <= 1e-6 * max(1.0, a / b) else None
+    """a / b if it is a whole number >= 1 (the run contract's tolerance), else None."""
+    from ._run import whole
+
+    k = whole(a, b)
+    return k if k else None
 
 
 def _run_demo(args, parser):
@@ -110,7 +108,7 @@ def _run_demo(args, parser):
     n_steps = _whole(args.t_end, args.dt)
     t0 = time.perf_counter()
     final, rec = jaxgran.simulate(scene, params, state, solver, args.t_end,
-                                  record=("states", "impacts", "impulse", "wall_impulse"),
+                                  record=jaxgran.RECORDABLE,
                                   every=args.every, progress=not args.quiet)
     wall = time.perf_counter() - t0
     info = rec["info"]
@@ -119,10 +117,11 @@ def _run_demo(args, parser):
     axes = plotting.new_axes(figsize=(11.0, 6.0), ncols=2)
     axes[0].figure.get_layout_engine().set(wspace=0.05)
     times = np.linspace(0.0, float(rec["t"][-1]), min(5, len(rec["t"])))
+    tracked = scenes.tracked_particles(args.n)[:1]    # #371 in the paper's pile
     plotting.plot_snapshots(rec, scene, times, ax=axes[0], color_by="impacts",
-                            highlight=[scenes.paper_index(371, args.n)] if args.n >= 371 else ())
+                            highlight=[scenes.paper_index(k, args.n) for k in tracked])
     axes[0].set_xlabel(f"{args.n} spheres, preset ({args.preset})"
-                       + ("; red outline: #371" if args.n >= 371 else ""), fontsize=9)
+                       + "".join(f"; red outline: #{k}" for k in tracked), fontsize=9)
     plotting.plot_com_height(rec, scene, ax=axes[1])
     axes[1].set_box_aspect(1.0)
     png = io.atomic_savefig(axes[0].figure, os.path.join(args.out, "demo.png"), dpi=120)

@@ -16,13 +16,14 @@ from __future__ import annotations
 import numpy as np
 
 from . import observables as ob
+from .records import need, time_index
 from . import plotting
-from .scenes import paper_index
+from .scenes import PAPER_TRACKED, paper_index
 
 __all__ = ["figure1", "figure2", "figure3", "figure4", "figure5", "figure6", "figure7", "FIGURES",
            "required_records", "required_every"]
 
-_PAIRS = (371, 390, 409, 428)
+_PAIRS = PAPER_TRACKED
 
 
 def _indices(numbers, n):
@@ -43,7 +44,7 @@ def _figure(figsize, ncols=1, **kw):
     return fig, fig.subplots(1, ncols, **kw)
 
 
-def figure1(records, scene, times, highlight=(371,), *, window: float = 1e-3, vmax: float = 10.0):
+def figure1(records, scene, times, highlight=PAPER_TRACKED[:1], *, window: float = 1e-3, vmax: float = 10.0):
     """Fig. 1b: snapshots at ``times`` side by side, particles in grey by N_c, the
     collisions per ms over the last ``window`` (``observables.recent_collision_rate``):
     black 0, white >= ``vmax`` (the caption's 10; the text says twenty).  A small
@@ -53,8 +54,8 @@ def figure1(records, scene, times, highlight=(371,), *, window: float = 1e-3, vm
     data: t (F,) s, x (F, N, 2) m, n_c (F, N) 1/ms, highlight (P,) paper numbers,
     z_highlight (F, P) m.
     """
-    x = ob._need(records, "x").astype(float)
-    tt = ob._need(records, "t").astype(float)
+    x = need(records, "x").astype(float)
+    tt = need(records, "t").astype(float)
     frames = _frames(records, times)
     n = x.shape[1]
     marks = _indices(highlight, n) if len(np.atleast_1d(highlight)) else np.zeros(0, np.int64)
@@ -78,7 +79,7 @@ def figure1(records, scene, times, highlight=(371,), *, window: float = 1e-3, vm
     return fig, data
 
 
-def figure2(records, scene, particle: int = 371):
+def figure2(records, scene, particle: int = PAPER_TRACKED[0]):
     """Fig. 2: the vertical velocity V_z and the paper's surface velocity
     omega r = -omega r (``observables.track``; V_z = omega r when the contact
     point sticks on the right wall) of one particle against t, with the free
@@ -87,7 +88,7 @@ def figure2(records, scene, particle: int = 371):
 
     data: t (K+1,) s, v_z, omega_r, free_fall (K+1,) m/s, particle () number.
     """
-    n = ob._need(records, "x").shape[1]
+    n = need(records, "x").shape[1]
     tr = ob.track(records, scene, _indices(particle, n))
     t = tr["t"]
     free = float(scene.gravity[1]) * (t - t[0])
@@ -110,7 +111,7 @@ def figure3(records, scene, particles=_PAIRS):
 
     data: t (K+1,) s, omega (K+1, P) rad/s, particles (P,) numbers.
     """
-    n = ob._need(records, "x").shape[1]
+    n = need(records, "x").shape[1]
     tr = ob.track(records, scene, _indices(particles, n))
     fig, ax = _figure((6.0, 4.0))
     for j, k in enumerate(np.atleast_1d(particles)):
@@ -132,7 +133,7 @@ def figure4(records, scene, particles=_PAIRS):
     """
     rate = ob.collision_rate(records)
     p = _indices(particles, rate.shape[1])
-    tb = ob._need(records, "t_bins").astype(float)
+    tb = need(records, "t_bins").astype(float)
     mid = 0.5 * (tb[1:] + tb[:-1])
     n_c = rate[:, p]
     fig, ax = _figure((6.0, 4.0))
@@ -161,9 +162,9 @@ def figure5(records, scene, times=(0.05, 0.06, 0.08), *, dz: float = 2e-3):
     data: times (T,) s, z_edges (L+1,) m, K (T, L) m^2/s^2 (NaN: empty layer),
     count (T, L), z_bottom (T,) m.
     """
-    x = ob._need(records, "x").astype(float)
+    x = need(records, "x").astype(float)
     frames = _frames(records, times)
-    tt = ob._need(records, "t").astype(float)[frames]
+    tt = need(records, "t").astype(float)[frames]
     z0, z1 = _common_edges([x[k, :, 1] for k in frames], dz)
     prof = [ob.kinetic_profile(records, t, dz=dz, z0=z0, z1=z1) for t in tt]
     edges = prof[0][0]
@@ -190,16 +191,16 @@ def figure6(records, scene, times=(0.02, 0.05, 0.06), *, window: float = 5e-3, d
 
     data: times (T,) s, z_edges (L+1,) m, pp (T, L) kg m/s, window () s.
     """
-    x = ob._need(records, "x").astype(float)
-    tb = ob._need(records, "t_bins").astype(float)
+    x = need(records, "x").astype(float)
+    tb = need(records, "t_bins").astype(float)
     frames = _frames(records, times)
-    tt = ob._need(records, "t").astype(float)[frames]
+    tt = need(records, "t").astype(float)[frames]
     d = 2 * float(np.max(np.asarray(scene.radius, float)))
     dz = np.sqrt(3) * d if dz is None else dz
     spans = []
     for t in tt:
-        k0 = ob._index(tb, t)
-        k1 = ob._index(tb, tb[k0] + window, "t + window")
+        k0 = time_index(tb, t)
+        k1 = time_index(tb, tb[k0] + window, "t + window")
         spans.append(x[k0:max(k1, k0 + 1), :, 1])
     z0, z1 = _common_edges(spans, dz)
     prof = [ob.pressure_profile(records, t, window=window, dz=dz, z0=z0, z1=z1) for t in tt]
@@ -228,15 +229,15 @@ def figure7(records, scene, times, *, delta: float = 1e-3, arrow_scale: float | 
     data: t_spin () s, spin (N,) int, times (T,) s, x (T, N, 2) m, dv (T, N, 2) m/s,
     arrow_scale () m per m/s.
     """
-    x = ob._need(records, "x").astype(float)
+    x = need(records, "x").astype(float)
     frames = _frames(records, times)
-    tt = ob._need(records, "t").astype(float)[frames]
+    tt = need(records, "t").astype(float)[frames]
     spin = ob.spin_map(records, tt[0])
     dv = np.stack([ob.velocity_change(records, scene, t - delta, delta) for t in tt])
     fig, (ax_a, ax_b) = _figure((1.6 * (len(frames) + 1) + 2.0, 6.0), ncols=2,
                                 gridspec_kw={"width_ratios": [1, len(frames)]})
     n = x.shape[1]
-    spins = np.zeros((len(ob._need(records, "t")), n))
+    spins = np.zeros((len(need(records, "t")), n))
     spins[frames[0]] = spin
     plotting.plot_snapshots(records, scene, tt[:1], ax=ax_a, color_by=spins, cmap="gray", vmin=-1.0, vmax=1.0,
                             colorbar=False)

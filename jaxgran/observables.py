@@ -9,22 +9,26 @@ reads back: ``t`` (K+1,), ``x`` (K+1, N, 2), ``v`` (K+1, N, 2), ``omega``
 
 Conventions: heights z are the y coordinate (m); spins are about +z,
 counter-clockwise positive (rad/s); walls are static, so velocities are
-relative to the walls.  A record that is missing raises ``MissingRecordError``
-(a ValueError, and a KeyError for dict-like use) naming the ``record=`` entry
-to pass.  Times must be output times: a time within 1e-3 of an output
-interval of one is taken as that output time; any other raises ValueError
-naming the nearest output times (no silent interpolation).
+relative to the walls.  Record access and output-time lookup are
+``jaxgran.records``'s (``MissingRecordError``, ``frame_index``, re-exported
+here); cracks are ``jaxgran.cracks``'s (``Crack``, ``cracks``,
+``first_crack``, re-exported here).
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 
+from .cracks import Crack, cracks, first_crack
+from .neighbours import close_pairs
+from ._walls import WALL_NAMES
+from .records import MissingRecordError, bin_widths, frame_index, need, time_index
+
 __all__ = ["MissingRecordError", "collision_rate", "recent_collision_rate", "momentum_transfer_rate", "kinetic_profile",
-           "pressure_profile", "spin_map", "velocity_change", "track", "centre_of_mass", "wall_force",
+           "pressure_profile", "spin_map", "velocity_change", "track", "centre_of_mass", "energies", "wall_force",
+           "floor_load",
            "Crack", "cracks", "first_crack", "frame_index", "SPIN_TOL", "PAPER_D",
            "wall_slip", "stick_episodes", "spin_alternation"]
 
@@ -35,60 +39,6 @@ above float32 round-off of spins that never changed)."""
 
 PAPER_D = 1e-3
 """m: the paper's sphere diameter, the default length unit of the layers."""
-
-_ENTRY = {"t": "states", "x": "states", "v": "states", "omega": "states", "impacts": "impacts",
-          "impulse": "impulse", "wall_impulse": "wall_impulse"}
-
-
-class MissingRecordError(ValueError, KeyError):
-    """A record an observable needs is not in the records dict."""
-
-    def __str__(self):  # KeyError would quote the message
-        return str(self.args[0]) if self.args else ""
-
-
-def _need(records, key) -> np.ndarray:
-    if not isinstance(records, dict):
-        raise TypeError(f"records must be a dict (as returned by simulate), got {type(records).__name__}")
-    if key not in records:
-        entry = _ENTRY.get(key)
-        how = (f'record "{entry}": pass record=(..., "{entry}") to jaxgran.simulate or jaxgran.ed.simulate'
-               if entry else "it is written by every run")
-        raise MissingRecordError(f"records has no {key!r} ({how}); it has {sorted(records)}")
-    return np.asarray(records[key])
-
-
-def _bin_widths(records) -> np.ndarray:
-    """Widths of the K bins, s."""
-    tb = _need(records, "t_bins").astype(float)
-    return np.diff(tb)
-
-
-def frame_index(records, t, what: str = "t") -> int:
-    """Index k of the output time ``t`` (s) in ``records['t']``.
-
-    A time within 1e-3 of an output interval of t[k] is taken as t[k]; any
-    other time raises ValueError naming the nearest output times.
-    """
-    return _index(_need(records, "t").astype(float), t, what)
-
-
-def _index(grid, t, what="t") -> int:
-    if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(float(t)):
-        raise ValueError(f"{what} must be a finite time in s, got {t!r}")
-    t = float(t)
-    if grid.size == 0:
-        raise ValueError(f"{what} = {t!r} s: the records hold no output times")
-    k = int(np.argmin(np.abs(grid - t)))
-    spacing = float(np.min(np.diff(grid))) if grid.size > 1 else 1.0
-    if abs(grid[k] - t) > 1e-3 * spacing:
-        near = grid[max(k - 1, 0):k + 2]
-        raise ValueError(f"{what} = {t!r} s is not an output time of the records; the nearest are "
-                         f"{', '.join(f'{s:.6g}' for s in near)} s (output times run from {grid[0]:.6g} to "
-                         f"{grid[-1]:.6g} s)")
-    return k
-
 
 def _masses(scene, n) -> np.ndarray:
     m = np.asarray(scene.mass, float)
@@ -117,8 +67,8 @@ def collision_rate(records) -> np.ndarray:
     so compare the engines with ``momentum_transfer_rate`` instead.
     Needs record "impacts".
     """
-    imp = _need(records, "impacts").astype(float)
-    widths = _bin_widths(records)
+    imp = need(records, "impacts").astype(float)
+    widths = bin_widths(records)
     if imp.shape[0] != widths.shape[0]:
         raise ValueError(f"impacts has {imp.shape[0]} bins but t_bins has {widths.shape[0]}")
     return imp / (widths[:, None] * 1e3)
@@ -130,12 +80,12 @@ def recent_collision_rate(records, t, window: float = 1e-3) -> np.ndarray:
     "collisions during the last millisecond" (Fig. 1b).  Near the start of the
     run the window is cut to [t_bins[0], t); at t_bins[0] itself it is 0.
     t - window must be a bin edge.  Needs record "impacts"."""
-    imp = _need(records, "impacts").astype(float)
-    tb = _need(records, "t_bins").astype(float)
+    imp = need(records, "impacts").astype(float)
+    tb = need(records, "t_bins").astype(float)
     if not (isinstance(window, (int, float, np.integer, np.floating)) and window > 0):
         raise ValueError(f"window must be a duration > 0 s, got {window!r}")
-    k1 = _index(tb, t, "t")
-    k0 = 0 if tb[k1] - window < tb[0] + 1e-3 * window else _index(tb, tb[k1] - window, "t - window")
+    k1 = time_index(tb, t, "t")
+    k0 = 0 if tb[k1] - window < tb[0] + 1e-3 * window else time_index(tb, tb[k1] - window, "t - window")
     if k1 == k0:
         return np.zeros(imp.shape[1])
     return imp[k0:k1].sum(axis=0) / ((tb[k1] - tb[k0]) * 1e3)
@@ -157,8 +107,8 @@ def momentum_transfer_rate(records, scene) -> np.ndarray:
     weight of the pile and the wall friction).  It is also what the paper's
     pressure pp (eq. 4) sums.  Needs record "impulse".
     """
-    imp = _need(records, "impulse").astype(float)
-    widths = _bin_widths(records)
+    imp = need(records, "impulse").astype(float)
+    widths = bin_widths(records)
     if imp.shape[0] != widths.shape[0]:
         raise ValueError(f"impulse has {imp.shape[0]} bins but t_bins has {widths.shape[0]}")
     m = _masses(scene, imp.shape[1])
@@ -202,8 +152,8 @@ def kinetic_profile(records, t, dz: float = 2e-3, z0: float | None = None, z1: f
     particles per layer.  Needs record "states".
     """
     k = frame_index(records, t)
-    x = _need(records, "x")[k].astype(float)
-    v = _need(records, "v")[k].astype(float)
+    x = need(records, "x")[k].astype(float)
+    v = need(records, "v")[k].astype(float)
     edges = _layers(x[:, 1], dz, z0, z1)
     lay = _layer_of(x[:, 1], edges)
     ok = lay >= 0
@@ -233,16 +183,16 @@ def pressure_profile(records, t, window: float = 5e-3, dz: float | None = None, 
     Returns z_edges (L+1,) m and pp (L,) kg m/s (0 in an empty layer).
     Needs records "states" and "impulse".
     """
-    tb = _need(records, "t_bins").astype(float)
-    imp = _need(records, "impulse").astype(float)
-    x = _need(records, "x")
+    tb = need(records, "t_bins").astype(float)
+    imp = need(records, "impulse").astype(float)
+    x = need(records, "x")
     if x.shape[0] != tb.shape[0]:
         raise ValueError(f"states at {x.shape[0]} times but {tb.shape[0]} bin edges: pp needs the state at "
                          "every bin start")
     if not (isinstance(window, (int, float, np.integer, np.floating)) and window > 0):
         raise ValueError(f"window must be a duration > 0 s, got {window!r}")
-    k0 = _index(tb, t, "t")
-    k1 = _index(tb, float(tb[k0]) + float(window), "t + window")
+    k0 = time_index(tb, t, "t")
+    k1 = time_index(tb, float(tb[k0]) + float(window), "t + window")
     if k1 <= k0:
         raise ValueError(f"window = {window!r} s covers no bin")
     if not np.isclose(tb[k1] - tb[k0], window, rtol=1e-6, atol=0):
@@ -268,7 +218,7 @@ def spin_map(records, t=None, tol: float = SPIN_TOL) -> np.ndarray:
     """Sense of rotation at the output time ``t`` (N,), int: +1 counter-clockwise,
     -1 clockwise, 0 where |omega| < ``tol`` rad/s (default ``SPIN_TOL``).
     ``t=None`` gives every output time, (K+1, N).  Needs record "states"."""
-    w = _need(records, "omega").astype(float)
+    w = need(records, "omega").astype(float)
     if t is None:
         return _spin_sign(w, tol)
     return _spin_sign(w[frame_index(records, t)], tol)
@@ -283,11 +233,11 @@ def velocity_change(records, scene, t, delta: float = 1e-3) -> np.ndarray:
     dv_z = v_z(t + dt) - v_z(t) + 9.81 dt (Fig. 7b, dt = 1 ms).  Both t and
     t + delta must be output times.  Needs record "states".
     """
-    v = _need(records, "v").astype(float)
+    v = need(records, "v").astype(float)
     if not (isinstance(delta, (int, float, np.integer, np.floating)) and delta > 0):
         raise ValueError(f"delta must be a duration > 0 s, got {delta!r}")
     k0 = frame_index(records, t)
-    tt = _need(records, "t").astype(float)
+    tt = need(records, "t").astype(float)
     k1 = frame_index(records, tt[k0] + delta, "t + delta")
     g = np.asarray(scene.gravity, float)
     return v[k1] - v[k0] - g * (tt[k1] - tt[k0])
@@ -321,14 +271,14 @@ def track(records, scene, particles) -> dict:
     v_z - omega r; the paper's ``omega r`` is defined for its particle #371 at
     the right wall.)  Needs record "states".
     """
-    x = _need(records, "x").astype(float)
-    v = _need(records, "v").astype(float)
-    w = _need(records, "omega").astype(float)
+    x = need(records, "x").astype(float)
+    v = need(records, "v").astype(float)
+    w = need(records, "omega").astype(float)
     p = _indices(particles, x.shape[1])
     r = np.asarray(scene.radius, float)
     if r.shape != (x.shape[1],):
         raise ValueError(f"scene has {r.shape[0] if r.ndim else 0} particles but the records have {x.shape[1]}")
-    return {"t": _need(records, "t").astype(float), "z": x[:, p, 1], "v_z": v[:, p, 1], "omega": w[:, p],
+    return {"t": need(records, "t").astype(float), "z": x[:, p, 1], "v_z": v[:, p, 1], "omega": w[:, p],
             "omega_r": -w[:, p] * r[p]}
 
 
@@ -349,7 +299,7 @@ def wall_slip(records, scene, particle: int, wall: str = "right", touch: float =
     if not touch >= 0:
         raise ValueError(f"touch must be >= 0 diameters, got {touch!r}")
     tr = track(records, scene, [particle])
-    x = _need(records, "x").astype(float)[:, particle, 0]
+    x = need(records, "x").astype(float)[:, particle, 0]
     r = float(np.asarray(scene.radius, float)[particle])
     side = 1.0 if wall == "right" else -1.0
     gap = side * (float(pos) - x) - r
@@ -372,7 +322,7 @@ def stick_episodes(records, scene, particle: int, wall: str = "right", rel: floa
     if isinstance(min_frames, bool) or not isinstance(min_frames, (int, np.integer)) or min_frames < 1:
         raise ValueError(f"min_frames must be an int >= 1, got {min_frames!r}")
     ws = wall_slip(records, scene, particle, wall, touch)
-    vz = _need(records, "v").astype(float)[:, particle, 1]
+    vz = need(records, "v").astype(float)[:, particle, 1]
     stick = ws["touching"] & (np.abs(ws["slip"]) <= rel * np.abs(vz) + abs_tol)
     t, out, k = ws["t"], [], 0
     while k < len(stick):
@@ -403,14 +353,14 @@ def spin_alternation(records, scene, t, *, gap: float = 0.05, min_rate: float | 
     "states".
     """
     k = frame_index(records, t)
-    x = _need(records, "x").astype(float)[k]
+    x = need(records, "x").astype(float)[k]
     r = np.asarray(scene.radius, float)
     if r.shape != (x.shape[0],):
         raise ValueError(f"scene has {r.shape[0] if r.ndim else 0} particles but the records have {x.shape[0]}")
     if not gap >= 0:
         raise ValueError(f"gap must be >= 0 diameters, got {gap!r}")
     spin = spin_map(records, t, tol)
-    i, j = _close_pairs(x, r, gap * 2 * float(r.max()))
+    i, j = close_pairs(x, r, gap * 2 * float(r.max()))
     keep = (spin[i] != 0) & (spin[j] != 0)
     if min_rate is not None:
         rate = recent_collision_rate(records, t, window)
@@ -422,12 +372,32 @@ def spin_alternation(records, scene, t, *, gap: float = 0.05, min_rate: float | 
 
 
 def centre_of_mass(records, scene) -> dict:
-    """Mass-weighted centre of mass: ``t`` (K+1,) s, ``z`` (K+1,) m, ``v_z``
-    (K+1,) m/s (vertical = y).  Needs record "states"."""
-    x = _need(records, "x").astype(float)
-    v = _need(records, "v").astype(float)
+    """Mass-weighted centre of mass: ``t`` (K+1,) s, ``x`` and ``z`` (K+1,) m,
+    ``v_x`` and ``v_z`` (K+1,) m/s (horizontal = x, vertical = y).  Needs record "states"."""
+    x = need(records, "x").astype(float)
+    v = need(records, "v").astype(float)
     m = _masses(scene, x.shape[1])
-    return {"t": _need(records, "t").astype(float), "z": x[..., 1] @ m / m.sum(), "v_z": v[..., 1] @ m / m.sum()}
+    w = m / m.sum()
+    return {"t": need(records, "t").astype(float), "x": x[..., 0] @ w, "z": x[..., 1] @ w,
+            "v_x": v[..., 0] @ w, "v_z": v[..., 1] @ w}
+
+
+def energies(records, scene) -> dict:
+    """Energies per output time, (K+1,) each, J: ``kinetic`` (translation),
+    ``rotational`` (q m r^2 omega^2 / 2), ``potential`` U = -sum_i m_i g . x_i
+    (zero at the origin, so gravity's work is included) and ``total``; with ``t``
+    (K+1,) s.  Needs record "states"."""
+    x = need(records, "x").astype(float)
+    v = need(records, "v").astype(float)
+    w = need(records, "omega").astype(float)
+    m = _masses(scene, x.shape[1])
+    r = np.asarray(scene.radius, float)
+    g = np.asarray(scene.gravity, float)
+    k_tr = 0.5 * np.sum(m * np.sum(v ** 2, axis=-1), axis=-1)
+    k_rot = 0.5 * np.sum(scene.q * m * r ** 2 * w ** 2, axis=-1)
+    u = -np.sum(m * (x @ g), axis=-1)
+    return {"t": need(records, "t").astype(float), "kinetic": k_tr, "rotational": k_rot, "potential": u,
+            "total": k_tr + k_rot + u}
 
 
 def wall_force(records) -> np.ndarray:
@@ -435,161 +405,16 @@ def wall_force(records) -> np.ndarray:
     ``wall_impulse / bin width``, walls ordered left, right, bottom, top (0 for
     an absent wall).  The left wall is pushed towards -x, so its x force is
     <= 0.  Needs record "wall_impulse"."""
-    wi = _need(records, "wall_impulse").astype(float)
-    widths = _bin_widths(records)
+    wi = need(records, "wall_impulse").astype(float)
+    widths = bin_widths(records)
     if wi.shape[0] != widths.shape[0]:
         raise ValueError(f"wall_impulse has {wi.shape[0]} bins but t_bins has {widths.shape[0]}")
     return wi / widths[:, None, None]
 
 
-# --------------------------------------------------------------------------------------- cracks
-
-
-class Crack(NamedTuple):
-    """A crack across the pile at one output time (lengths in m).
-
-    t: output time, s; z: height of the opening, midway between
-    ``z_low_top`` (the highest top surface, y + r, of the piece below) and
-    ``z_high_bottom`` (the lowest bottom surface, y - r, of the piece above);
-    for an inclined crack z_low_top may exceed z_high_bottom.  opening: the
-    smallest surface distance between a particle below and one above.
-    n_below, n_above: the particles in the two large pieces it separates.
-    """
-
-    t: float
-    z: float
-    z_low_top: float
-    z_high_bottom: float
-    opening: float
-    n_below: int
-    n_above: int
-
-
-def _close_pairs(x, r, cutoff):
-    """Pairs (i, j), i < j, whose surface gap |x_i - x_j| - r_i - r_j is < cutoff.
-
-    Cell list of side 2 max(r) + cutoff; half the 3x3 stencil, all vectorised.
-    """
-    n = len(x)
-    if n < 2:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    side = 2 * float(r.max()) + cutoff
-    c = np.floor((x - x.min(axis=0)) / side).astype(np.int64) + 1   # >= 1: neighbours never wrap
-    ncol = int(c[:, 0].max()) + 2
-    key = c[:, 1] * ncol + c[:, 0]
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
-    ii, jj = [], []
-    for dx, dy in ((0, 0), (1, 0), (-1, 1), (0, 1), (1, 1)):
-        nk = key + dy * ncol + dx
-        lo = np.searchsorted(skey, nk, "left")
-        cnt = np.searchsorted(skey, nk, "right") - lo
-        i = np.repeat(np.arange(n), cnt)
-        pos = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        j = order[np.repeat(lo, cnt) + pos]
-        if (dx, dy) == (0, 0):
-            keep = i < j
-            i, j = i[keep], j[keep]
-        ii.append(i)
-        jj.append(j)
-    i, j = np.concatenate(ii), np.concatenate(jj)
-    i, j = np.minimum(i, j), np.maximum(i, j)
-    gap = np.linalg.norm(x[i] - x[j], axis=1) - r[i] - r[j]
-    keep = gap < cutoff
-    return i[keep], j[keep]
-
-
-def _components(n, i, j):
-    """Connected-component labels (N,) by min-label propagation with pointer jumping."""
-    lab = np.arange(n)
-    while True:
-        m = np.minimum(lab[i], lab[j])
-        new = lab.copy()
-        np.minimum.at(new, i, m)
-        np.minimum.at(new, j, m)
-        new = new[new]            # labels are node ids whose own label is no larger
-        if np.array_equal(new, lab):
-            return lab
-        lab = new
-
-
-def _min_gap(xa, ra, xb, rb, chunk=512):
-    best = np.inf
-    for s in range(0, len(xa), chunk):
-        dist = np.linalg.norm(xa[s:s + chunk, None, :] - xb[None, :, :], axis=-1)
-        best = min(best, float(np.min(dist - ra[s:s + chunk, None] - rb[None, :])))
-    return best
-
-
-def _default_min_size(scene, x, d):
-    w = scene.walls
-    if w.left is not None and w.right is not None:
-        width = float(w.right) - float(w.left)
-    else:
-        width = float(np.nanmax(x[..., 0]) - np.nanmin(x[..., 0])) + d
-    return max(2, int(width // d))
-
-
-def _cracks_at(t, x, r, d, gap, min_size):
-    ok = np.all(np.isfinite(x), axis=1)
-    idx = np.flatnonzero(ok)
-    xs, rs = x[idx], r[idx]
-    i, j = _close_pairs(xs, rs, gap * d)
-    lab = _components(len(idx), i, j)
-    sizes = np.bincount(lab, minlength=len(idx))
-    big = np.flatnonzero(sizes >= min_size)
-    if len(big) < 2:
-        return []
-    heights = np.array([xs[lab == b, 1].mean() for b in big])
-    big = big[np.argsort(heights)]
-    out = []
-    for lo, hi in zip(big[:-1], big[1:]):
-        a, b = lab == lo, lab == hi
-        top = float(np.max(xs[a, 1] + rs[a]))
-        bottom = float(np.min(xs[b, 1] - rs[b]))
-        out.append(Crack(t=float(t), z=0.5 * (top + bottom), z_low_top=top, z_high_bottom=bottom,
-                         opening=_min_gap(xs[a], rs[a], xs[b], rs[b]), n_below=int(a.sum()),
-                         n_above=int(b.sum())))
-    return out
-
-
-def cracks(records, scene, t=None, gap: float = 0.1, min_size: int | None = None) -> list:
-    """Cracks that split the pile, at the output time ``t`` (None: every output time).
-
-    Definition: link two particles when their surface gap is below
-    ``gap`` d (d = 2 max radius; walls are not linked).  The pile has a crack
-    when this graph has two or more *large* connected pieces, each of at least
-    ``min_size`` particles (default: one full row of the channel,
-    floor(width / d), width from the side walls); smaller clusters -- the
-    fluidised top, loose particles -- are ignored.  The large pieces are
-    ordered by their mean centre height and each boundary between consecutive
-    ones is one ``Crack`` (see its fields).  Returns a list of ``Crack``
-    ordered by time, then height.  Needs record "states" (positions only).
-    """
-    x_all = _need(records, "x").astype(float)
-    tt = _need(records, "t").astype(float)
-    r = np.asarray(scene.radius, float)
-    if r.shape != (x_all.shape[1],):
-        raise ValueError(f"scene has {r.shape[0] if r.ndim else 0} particles but the records have "
-                         f"{x_all.shape[1]}")
-    if not (isinstance(gap, (int, float, np.integer, np.floating)) and gap > 0):
-        raise ValueError(f"gap must be > 0 (a fraction of the diameter), got {gap!r}")
-    d = 2 * float(r.max())
-    if min_size is None:
-        min_size = _default_min_size(scene, x_all, d)
-    elif isinstance(min_size, bool) or not isinstance(min_size, (int, np.integer)) or min_size < 1:
-        raise ValueError(f"min_size must be an int >= 1, got {min_size!r}")
-    frames = range(len(tt)) if t is None else [frame_index(records, t)]
-    out = []
-    for k in frames:
-        out.extend(_cracks_at(tt[k], x_all[k], r, d, gap, int(min_size)))
-    return out
-
-
-def first_crack(records, scene, **kw):
-    """The earliest crack (the lowest, if several open at once), or None;
-    keyword arguments as for ``cracks`` (t excepted)."""
-    if "t" in kw:
-        raise TypeError("first_crack scans every output time: do not pass t")
-    found = cracks(records, scene, **kw)
-    return found[0] if found else None
+def floor_load(records, scene) -> np.ndarray:
+    """The force of the particles on the floor per bin over their total weight, (K,),
+    dimensionless: 1 when the floor carries the whole pile, less when side-wall
+    friction carries part of it (Janssen).  Needs record "wall_impulse"."""
+    down = -wall_force(records)[:, WALL_NAMES.index("bottom"), 1]
+    return down / (float(np.sum(np.asarray(scene.mass, float))) * _g_norm(scene))

@@ -1,7 +1,7 @@
 """The paper's experiment end to end: run a preset with either engine, make its figures,
 and cross-check contact dynamics against event-driven dynamics on the same piles.
 
-    scene, params, final, rec, meta = jaxgran.paper.run("b", "ed")
+    scene, params, final, rec, meta = jaxgran.paper.run("b", "ed")   # a PaperRun
     paths = jaxgran.paper.write_figures(rec, scene, "b", "ed", out="figs")
     table = jaxgran.paper.crosscheck("b", seeds=3, out="xcheck")
 
@@ -17,20 +17,23 @@ import json
 import math
 import os
 import time
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from . import figures, io
 from . import observables as ob
+from ._run import RECORDABLE
+from .records import need
 from . import scenes
 
-__all__ = ["run", "write_figures", "figure_times", "paper_particles", "crosscheck", "compare",
+__all__ = ["run", "PaperRun", "write_figures", "figure_times", "paper_particles", "crosscheck", "compare",
            "PAPER_T_END", "ENGINES", "FIGURE_TIMES"]
 
 PAPER_T_END = 0.1
 """s; the paper's figures cover the fall up to 0.08-0.1 s."""
 ENGINES = ("cd", "ed")
-RECORD = ("states", "impacts", "impulse", "wall_impulse")
+RECORD = RECORDABLE
 
 # The times the paper shows, per figure and preset (s).  Fig. 1a: the caption says
 # 0.06 s, the text 0.04 s; Fig. 7b names no times: the 1 ms steps of the momentum
@@ -43,14 +46,18 @@ FIGURE_TIMES = {
 }
 
 
-def paper_particles(n: int) -> tuple:
-    """The tracked particles: the paper's #371, #390, #409, #428 (the right-most
-    sphere of row 18 and its upper-left diagonal).  A pile of fewer than 428
-    spheres gets the same pattern lower down: the right-most sphere #(39k + 20)
-    of the highest full 20-sphere row 2k that leaves three rows above it, and
-    +19, +38, +57 (at least 20 spheres; fewer rows drop the missing ones)."""
-    k = max(0, min(9, (n - 77) // 39))
-    return tuple(m for m in (39 * k + 20 + 19 * j for j in range(4)) if m <= n)
+paper_particles = scenes.tracked_particles
+"""The tracked particles of a pile of n spheres (``scenes.tracked_particles``)."""
+
+
+class PaperRun(NamedTuple):
+    """What ``run`` returns; unpacks as ``scene, params, final, records, meta``."""
+
+    scene: Any
+    params: Any
+    final: Any       # the State at t_end
+    records: dict    # the run's records (layout: jaxgran._run)
+    meta: dict       # JSON-ready settings and wall time
 
 
 def figure_times(number: int, preset: str, t_end: float, every: float) -> tuple:
@@ -72,8 +79,8 @@ def _check_engine(engine):
 
 def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed: int = 0,
         t_end: float = PAPER_T_END, every: float = 1e-3, dt: float = 1e-5, sweeps: int = 20,
-        tc: float = 1e-5, progress: bool = False, **param_overrides):
-    """One falling pile: ``(scene, params, final_state, records, meta)``.
+        tc: float = 1e-5, progress: bool = False, **param_overrides) -> PaperRun:
+    """One falling pile: a ``PaperRun`` (scene, params, final, records, meta).
 
     The relaxed pile of ``scenes.falling_pile(preset, n=n, seed=seed)`` (bottom
     removed) run to ``t_end`` (s) with ``engine`` "cd" (``jaxgran.simulate``,
@@ -94,12 +101,12 @@ def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed:
     else:
         from . import ed
         final, rec = ed.simulate(scene, params, state, t_end, tc=tc, record=RECORD, every=every)
-        settings = dict(tc=tc, n_collisions=rec["n_collisions"], n_wall_collisions=rec["n_wall_collisions"])
+        settings = dict(tc=tc, n_collisions=rec["info"]["n_collisions"], n_wall_collisions=rec["info"]["n_wall_collisions"])
     wall = time.perf_counter() - t0
     meta = dict(preset=preset, engine=engine, n=n, seed=seed, t_end=t_end, every=every, wall_seconds=wall,
                 params={k: float(getattr(params, k)) for k in
                         ("eps", "eps_wall", "mu", "mu_wall", "beta0", "beta0_wall")}, **settings)
-    return scene, params, final, rec, meta
+    return PaperRun(scene, params, final, rec, meta)
 
 
 def _figure_args(number, records, scene, preset, t_end, every):
@@ -167,7 +174,7 @@ def compare(rec_cd, rec_ed, scene, *, times=(0.02, 0.04, 0.06, 0.08), window: fl
     out["fall_cd"] = float(c_cd["z"][0] - c_cd["z"][-1])
     out["fall_ed"] = float(c_ed["z"][0] - c_ed["z"][-1])
     for name, rec in (("cd", rec_cd), ("ed", rec_ed)):
-        w = ob._need(rec, "wall_impulse")
+        w = need(rec, "wall_impulse")
         out[f"wall_impulse_{name}"] = float(-np.sum(w[:, :2, 1]))
         out[f"transfer_{name}"] = float(np.mean(ob.momentum_transfer_rate(rec, scene)))
         crack = ob.first_crack(rec, scene)
@@ -186,7 +193,7 @@ def compare(rec_cd, rec_ed, scene, *, times=(0.02, 0.04, 0.06, 0.08), window: fl
 
 
 def _profile_l1(rec_cd, rec_ed, profile, t):
-    z = np.concatenate([ob._need(r, "x")[ob.frame_index(r, t), :, 1] for r in (rec_cd, rec_ed)])
+    z = np.concatenate([need(r, "x")[ob.frame_index(r, t), :, 1] for r in (rec_cd, rec_ed)])
     z0, z1 = float(z.min()) - 1e-9, float(z.max()) + 1e-9
     a, b = profile(rec_cd, z0, z1), profile(rec_ed, z0, z1)
     both = np.isfinite(a) & np.isfinite(b)
@@ -213,10 +220,10 @@ def crosscheck(preset: str = "b", seeds: int = 3, out: str = "jaxgran-crosscheck
     for s in range(seeds):
         pair = {}
         for engine in ("ed", "cd"):
-            scene, _, _, rec, meta = run(preset, engine, n=n, seed=s, t_end=t_end, every=every, dt=dt,
-                                         sweeps=sweeps, tc=tc, progress=progress)
-            pair[engine] = rec
-            log(f"seed {s}: {engine.upper()} {meta['wall_seconds']:.1f} s")
+            result = run(preset, engine, n=n, seed=s, t_end=t_end, every=every, dt=dt, sweeps=sweeps, tc=tc,
+                         progress=progress)
+            scene, pair[engine] = result.scene, result.records
+            log(f"seed {s}: {engine.upper()} {result.meta['wall_seconds']:.1f} s")
         runs.append(pair)
         rows.append({"seed": s, **compare(pair["cd"], pair["ed"], scene)})
     spread = compare(runs[1]["ed"], runs[0]["ed"], scene) if seeds > 1 else None
@@ -271,7 +278,7 @@ def _overlay(runs, scene, preset):
                          label=f"{e.upper()} seed {s}" if s < 2 else None)
             ax[0, 0].plot(c["t"], c["z"] * 1e3, **style)
             ax[0, 1].plot(c["t"], c["v_z"], **style)
-            w = -np.cumsum(ob._need(rec, "wall_impulse")[:, :2, 1].sum(axis=1))
+            w = -np.cumsum(need(rec, "wall_impulse")[:, :2, 1].sum(axis=1))
             ax[0, 2].plot(rec["t_bins"][1:], w * 1e6, **style)
             t_last = float(rec["t"][-1])
             for j, t in enumerate([t for t in (0.04, 0.06, 0.08) if t <= t_last][-2:]):

@@ -1,5 +1,7 @@
 """Figures of runs: snapshots of the particles, energies, centre-of-mass height.
 
+The numbers come from ``jaxgran.observables`` (``energies`` is re-exported here).
+
 Pure matplotlib object API (``matplotlib.figure.Figure``), never ``pyplot``:
 safe under the Agg backend, in scripts, tests and servers; nothing is shown.
 matplotlib is imported lazily, so ``import jaxgran`` does not need it.
@@ -18,7 +20,8 @@ from typing import NamedTuple
 import numpy as np
 
 from . import observables
-from .observables import _need
+from .observables import energies
+from .records import need
 
 __all__ = ["new_axes", "plot_snapshots", "plot_energy", "plot_com_height", "energies",
            "snapshot_indices", "snapshot_offsets",
@@ -36,7 +39,7 @@ def new_axes(figsize=(6.0, 4.0), ncols: int = 1, **subplot_kw):
 
 def snapshot_indices(records, times) -> list[int]:
     """Indices of the recorded frames nearest to ``times`` (s)."""
-    t = _need(records, "t")
+    t = need(records, "t")
     return [int(np.argmin(np.abs(t - float(s)))) for s in np.atleast_1d(times)]
 
 
@@ -53,7 +56,7 @@ class SnapshotLayout(NamedTuple):
 def snapshot_offsets(records, scene, times, gap: float | None = None) -> SnapshotLayout:
     """The layout of ``plot_snapshots(records, scene, times, gap=gap)``: draw
     over frame j at x + shifts[j]."""
-    x = _need(records, "x")
+    x = need(records, "x")
     r = np.asarray(scene.radius, float)
     frames = snapshot_indices(records, times)
     walls = scene.walls
@@ -82,8 +85,8 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
     """
     from matplotlib.collections import EllipseCollection
 
-    x = _need(records, "x")
-    t = _need(records, "t")
+    x = need(records, "x")
+    t = need(records, "t")
     r = np.asarray(scene.radius, float)
     frames, shifts, left, right, gap = snapshot_offsets(records, scene, times, gap)
     if ax is None:
@@ -139,22 +142,6 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
     return ax
 
 
-def energies(records, scene) -> dict:
-    """Kinetic (translational, rotational), potential and total energy per frame, J.
-
-    Potential energy U = -sum_i m_i g . x_i (zero at the origin).
-    """
-    x, v, w = _need(records, "x"), _need(records, "v"), _need(records, "omega")
-    m = np.asarray(scene.mass, float)
-    r = np.asarray(scene.radius, float)
-    g = np.asarray(scene.gravity, float)
-    k_tr = 0.5 * np.sum(m * np.sum(v.astype(float) ** 2, axis=-1), axis=-1)
-    k_rot = 0.5 * np.sum(scene.q * m * r ** 2 * w.astype(float) ** 2, axis=-1)
-    u = -np.sum(m * (x.astype(float) @ g), axis=-1)
-    return {"t": np.asarray(records["t"], float), "kinetic": k_tr, "rotational": k_rot, "potential": u,
-            "total": k_tr + k_rot + u}
-
-
 def plot_energy(records, scene, ax=None):
     """Energies vs time: kinetic (translational and rotational), and the loss of
     total energy E(0) - E(t) (what the collisions dissipated), in J."""
@@ -174,15 +161,13 @@ def plot_energy(records, scene, ax=None):
 def plot_com_height(records, scene, ax=None, free_fall: bool = True):
     """Centre-of-mass height vs time, with the free-fall parabola from the initial
     centre of mass and its vertical velocity for reference."""
-    x, v = _need(records, "x"), _need(records, "v")
-    t = np.asarray(records["t"], float)
-    m = np.asarray(scene.mass, float)
-    y = (x[..., 1].astype(float) @ m) / m.sum()
+    com = observables.centre_of_mass(records, scene)
+    t, y = com["t"], com["z"]
     if ax is None:
         ax = new_axes()
     ax.plot(t * 1e3, y * 1e3, label="centre of mass")
     if free_fall:
-        vy0 = float(v[0, :, 1].astype(float) @ m / m.sum())
+        vy0 = float(com["v_z"][0])
         gy = scene.gravity[1]
         ax.plot(t * 1e3, (y[0] + vy0 * (t - t[0]) + 0.5 * gy * (t - t[0]) ** 2) * 1e3, ls=":", color="0.4",
                 label="free fall")
@@ -204,7 +189,7 @@ def _colours(records, color_by, n):
         if color_by == "spin":
             return observables.spin_map(records), "gray", (-1.0, 1.0), "spin (white: counter-clockwise)"
         if color_by == "speed":
-            s = np.linalg.norm(_need(records, "v"), axis=-1)
+            s = np.linalg.norm(need(records, "v"), axis=-1)
             return s, "viridis", (0.0, float(s.max()) or 1.0), "|v| (m/s)"
         raise ValueError(f"color_by must be None, 'impacts', 'spin', 'speed' or an array, got {color_by!r}")
     vals = np.asarray(color_by, float)

@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._run import whole
 from ._types import Params, Scene, State
 
 __all__ = ["relax", "RelaxInfo", "SMOOTH_ELASTIC"]
@@ -77,8 +78,8 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
             raise ValueError(f"{name} must be a finite number > 0, got {val!r}")
     if not (isinstance(t_min, (int, float, np.floating, np.integer)) and 0 <= t_min <= t_max):
         raise ValueError(f"t_min must lie in [0, t_max = {t_max!r}] s, got {t_min!r}")
-    per_window = round(window / segment)
-    if per_window < 1 or abs(per_window * segment - window) > 1e-9 * window:
+    per_window = whole(window, segment)
+    if not per_window:
         raise ValueError(f"window = {window!r} s must be a whole multiple of segment = {segment!r} s")
     x = np.asarray(state.x, dtype=float)
     v = np.asarray(state.v, dtype=float)
@@ -94,7 +95,7 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
     r = v_rms
     for k in range(1, n_segments + 1):
         final, rec = ed.simulate(scene, SMOOTH_ELASTIC, st, k * segment, tc=0.0, record=())
-        n_coll += rec["n_collisions"] + rec["n_wall_collisions"]
+        n_coll += rec["info"]["n_collisions"] + rec["info"]["n_wall_collisions"]
         r = _rms(final.v)
         st = State(x=final.x, v=final.v * (v_rms / r), omega=np.zeros(n), t=k * segment)
         z = np.clip(final.x[:, 1], edges[0], edges[-1] - 1e-12)

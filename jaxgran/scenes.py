@@ -31,7 +31,7 @@ from ._types import Params, Scene, State, Walls
 
 __all__ = ["hex_lattice", "paper_index", "paper_number", "falling_pile", "PRESETS",
            "relaxed_cache_dir", "relaxed_file_name",
-           "PAPER_N", "bouncing_ball", "box_gas", "zigzag_column", "janssen_floor_force"]
+           "PAPER_N", "PAPER_TRACKED", "tracked_particles", "bouncing_ball", "box_gas", "zigzag_column", "janssen_floor_force"]
 
 PAPER_N = 1562
 """Number of spheres in the paper's simulations."""
@@ -105,6 +105,21 @@ def paper_number(index: int, n: int = PAPER_N) -> int:
     if not 0 <= index < n:
         raise ValueError(f"particle index must be in 0..{n - 1}, got {index}")
     return int(index) + 1
+
+
+PAPER_TRACKED = (371, 390, 409, 428)
+"""The paper's tracked particles (numbers): #371, the right-most sphere of row 18
+by the right wall, and #390, #409, #428 on its upper-left diagonal (Figs. 1-4)."""
+
+
+def tracked_particles(n: int = PAPER_N) -> tuple:
+    """The tracked particles (paper numbers) of a pile of ``n`` spheres: ``PAPER_TRACKED``
+    for the paper's pile.  A pile of fewer than 428 spheres gets the same pattern lower
+    down: the right-most sphere #(39k + 20) of the highest full 20-sphere row 2k that
+    leaves three rows above it, and +19, +38, +57 (at least 20 spheres; fewer rows drop
+    the missing ones)."""
+    k = max(0, min(9, (n - 77) // 39))
+    return tuple(m for m in (39 * k + 20 + 19 * j for j in range(4)) if m <= n)
 
 
 def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float = 1e-3,

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
+from jaxgran import observables as ob
 from jaxgran.scenes import zigzag_column
 
 R, M, D, G = 5e-4, 1e-3, 1e-3, 9.81
@@ -46,8 +47,7 @@ def _floor_force(solver, n=300, t_end=0.03):
     scene, params, state = zigzag_column(n, mu_wall=0.0)
     every = 0.01
     _, rec = jg.simulate(scene, params, state, solver, t_end, record=("wall_impulse",), every=every)
-    weight = float(np.sum(scene.mass)) * G
-    return -float(np.asarray(rec["wall_impulse"])[-1, 2, 1]) / every / weight, rec
+    return float(ob.floor_load(rec, scene)[-1]), rec
 
 
 @pytest.mark.slow

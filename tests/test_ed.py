@@ -102,7 +102,7 @@ def test_oblique_collision_with_spin_in_free_space_equals_jax_law():
     v1, w1, v2, w2 = jax_collision(n, v[0], w[0], v[1], w[1], r[0], r[1], m[0], m[1], 0.8, 0.3, 0.4, q=0.4)
     t_end = 2 * s_c
     final, rec = ed.simulate(scene, params, state_of(x, v, w), t_end)
-    assert rec["n_collisions"] == 1
+    assert rec["info"]["n_collisions"] == 1
     np.testing.assert_allclose(final.v, [v1, v2], rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(final.omega, [w1, w2], rtol=1e-12)
     np.testing.assert_allclose(final.x, [xc[0] + v1 * s_c, xc[1] + v2 * s_c], rtol=0, atol=1e-15)
@@ -118,7 +118,7 @@ def test_bouncing_ball_apex_heights_fall_as_eps_squared():
     t_end = every * round((t_10 + flights[9] / 2) / every)
     final, rec = ed.simulate(scene, jg.Params(eps_wall=eps), state_of([[0.0, R + h0]], [[0.0, 0.0]]), t_end,
                              tc=0.0, every=every, record=("states", "impacts"))
-    assert rec["n_wall_collisions"] == 10
+    assert rec["info"]["n_wall_collisions"] == 10
     bounces = np.concatenate([[0], np.cumsum(rec["impacts"][:, 0])])   # bounces before each sample
     apex = rec["x"][:, 0, 1] - R + rec["v"][:, 0, 1] ** 2 / (2 * G)      # flight energy / (m g)
     np.testing.assert_allclose(apex, h0 * eps ** (2 * bounces), rtol=1e-9)
@@ -140,8 +140,8 @@ def test_tc_model_brings_bouncing_ball_to_rest_in_a_micro_bounce_shorter_than_tc
     final, rec = ed.simulate(scene, jg.Params(eps_wall=eps), state_of([[0.0, R + h0]], [[0.0, 0.0]]), t_end, tc=tc)
     apex = final.x[0, 1] - R + final.v[0, 1] ** 2 / (2 * G)
     np.testing.assert_allclose(apex, G * tau**2 / 8, rtol=1e-6)
-    assert rec["n_wall_collisions"] - rec["n_tc_collisions"] == k      # the dissipative bounces
-    assert abs(rec["n_wall_collisions"] - (k + (t_end - t_settle) / tau)) <= 1
+    assert rec["info"]["n_wall_collisions"] - rec["info"]["n_tc_collisions"] == k      # the dissipative bounces
+    assert abs(rec["info"]["n_wall_collisions"] - (k + (t_end - t_settle) / tau)) <= 1
 
 
 def test_three_spheres_in_1d_tc_makes_a_quick_second_collision_elastic():
@@ -156,7 +156,7 @@ def test_three_spheres_in_1d_tc_makes_a_quick_second_collision_elastic():
         e2 = 1.0 if elastic else eps
         want = [v * (1 - eps) / 2, vb * (1 - e2) / 2, vb * (1 + e2) / 2]
         np.testing.assert_allclose(final.v[:, 0], want, rtol=1e-12)
-        assert (rec["n_collisions"], rec["n_tc_collisions"]) == (2, int(elastic))
+        assert (rec["info"]["n_collisions"], rec["info"]["n_tc_collisions"]) == (2, int(elastic))
 
 
 def test_tc_model_makes_a_wall_collision_soon_after_a_pair_collision_elastic_then_smooth():
@@ -174,10 +174,10 @@ def test_tc_model_makes_a_wall_collision_soon_after_a_pair_collision_elastic_the
         t_end = D / va + 1.2 * s_wall      # before B, bounced back, meets A again
         final, rec = ed.simulate(scene, params, state_of([[0, 0], [2 * D, 0]], [[va, 0], [0, 0]], [0, wb]),
                                  t_end, tc=tc, tc_smooth=tc_smooth)
-        assert (rec["n_collisions"], rec["n_wall_collisions"]) == (1, 1)
+        assert (rec["info"]["n_collisions"], rec["info"]["n_wall_collisions"]) == (1, 1)
         np.testing.assert_allclose(final.v, [a1, b2], rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(final.omega, [aw, bw2], rtol=1e-12, atol=1e-12)
-        assert (rec["n_tc_collisions"], rec["n_tc_smooth_collisions"]) == (int(e_w == 1), int(beta_w == -1))
+        assert (rec["info"]["n_tc_collisions"], rec["info"]["n_tc_smooth_collisions"]) == (int(e_w == 1), int(beta_w == -1))
 
 
 def test_newtons_cradle_passes_the_striker_velocity_down_a_touching_row():
@@ -188,7 +188,7 @@ def test_newtons_cradle_passes_the_striker_velocity_down_a_touching_row():
     v = np.zeros((n, 2))
     v[0, 0] = 0.5
     final, rec = ed.simulate(scene_of(n, mass=2.0**-20), jg.Params(eps=1.0), state_of(x, v), 0.01)
-    assert rec["n_collisions"] == n - 1
+    assert rec["info"]["n_collisions"] == n - 1
     want = np.zeros(n)
     want[-1] = 0.5
     np.testing.assert_allclose(final.v[:, 0], want, rtol=0, atol=1e-15)
@@ -201,7 +201,7 @@ def test_collision_count_of_two_balls_and_a_wall_gives_the_digits_of_pi():
     scene = scene_of(2, walls=jg.Walls(left=0.0), mass=[MASS, MASS * 100.0**k])
     x = [[3 * D, 0.0], [6 * D, 0.0]]
     final, rec = ed.simulate(scene, jg.Params(eps=1.0), state_of(x, [[0.0, 0.0], [-0.1, 0.0]]), 1.0)
-    assert rec["n_collisions"] + rec["n_wall_collisions"] == 3141
+    assert rec["info"]["n_collisions"] + rec["info"]["n_wall_collisions"] == 3141
     assert 0 <= final.v[0, 0] <= final.v[1, 0]       # the end: nothing will catch up
 
 
@@ -220,7 +220,7 @@ def test_elastic_smooth_gas_conserves_energy_over_1e5_collisions_and_becomes_iso
     params = jg.Params(eps=1.0, mu=0.5, beta0=-1.0)      # beta0 = -1: smooth
     t_end, every = 1.0, 0.005
     final, rec = ed.simulate(scene, params, state_of(x, v), t_end, every=every)
-    assert rec["n_collisions"] >= 1e5
+    assert rec["info"]["n_collisions"] >= 1e5
     e = kinetic_energy(scene, rec["v"], rec["omega"])
     np.testing.assert_allclose(e, e[0], rtol=1e-10)
     late = rec["v"][len(e) // 2:]
@@ -239,7 +239,7 @@ def settling_pile():
 
 
 def assert_no_overlap(rec, n):
-    assert rec["max_overlap"] < 1e-9 * D
+    assert rec["info"]["max_overlap"] < 1e-9 * D
     for xs in rec["x"]:   # independently: all pairs at every output time
         dist = np.linalg.norm(xs[:, None] - xs[None], axis=-1) + np.eye(n)
         assert dist.min() > D * (1 - 1e-9)
@@ -250,7 +250,7 @@ def test_dense_frictional_lattice_settling_on_a_floor_never_overlaps():
     scene, params, state = settling_pile()
     # tc_smooth = tc: every TC collision dissipation-free, which keeps the resting pile cheap
     final, rec = ed.simulate(scene, params, state, 0.05, every=1e-3, tc=1e-5, tc_smooth=1e-5)
-    assert rec["n_collisions"] > 1e5
+    assert rec["info"]["n_collisions"] > 1e5
     assert_no_overlap(rec, scene.n)
 
 
@@ -259,7 +259,7 @@ def test_frictional_pile_settling_on_a_floor_does_not_collapse_with_the_default_
     # With friction kept in every TC collision (no smooth core) this pile collapsed at t = 0.021 s.
     scene, params, state = settling_pile()
     final, rec = ed.simulate(scene, params, state, 0.05, every=5e-3)
-    assert rec["n_tc_smooth_collisions"] > 0
+    assert rec["info"]["n_tc_smooth_collisions"] > 0
     assert_no_overlap(rec, scene.n)
 
 
@@ -279,9 +279,9 @@ def test_falling_pile_momentum_changes_by_gravity_and_wall_impulses():
     want = n * MASS * np.array([0.0, -G]) * t_end - rec["wall_impulse"].sum(axis=(0, 1))
     np.testing.assert_allclose(dp, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
     assert rec["wall_impulse"][:, 2:].sum() == 0.0           # no floor, no ceiling
-    assert rec["impacts"].sum() == 2 * rec["n_collisions"] + rec["n_wall_collisions"]
-    assert rec["n_cell_crossings"] > n * 10
-    assert rec["max_overlap"] < 1e-9 * D
+    assert rec["impacts"].sum() == 2 * rec["info"]["n_collisions"] + rec["info"]["n_wall_collisions"]
+    assert rec["info"]["n_cell_crossings"] > n * 10
+    assert rec["info"]["max_overlap"] < 1e-9 * D
 
 
 def test_free_fall_without_walls_follows_the_parabola_through_many_cells():
@@ -295,7 +295,7 @@ def test_free_fall_without_walls_follows_the_parabola_through_many_cells():
     np.testing.assert_allclose(rec["t"], t0 + np.arange(21) * every, rtol=0, atol=1e-15)
     np.testing.assert_allclose(rec["x"], x + v * t + 0.5 * g * t**2, rtol=0, atol=1e-15)
     np.testing.assert_allclose(final.v, v + g * (t_end - t0), rtol=1e-14)
-    assert rec["n_collisions"] == 0 and rec["n_cell_crossings"] > 3 * 40
+    assert rec["info"]["n_collisions"] == 0 and rec["info"]["n_cell_crossings"] > 3 * 40
 
 
 # ---------------------------------------------------------------------------------------------
@@ -352,7 +352,7 @@ def test_jax_inputs_and_0d_params_run_like_numpy_and_floats():
                          t=jnp.asarray(0.0))
     a, rec_a = ed.simulate(scene, floats, state, 0.02)
     b, rec_b = ed.simulate(jax_scene, zero_d, jax_state, 0.02)
-    assert rec_a["n_collisions"] + rec_a["n_wall_collisions"] >= 3
+    assert rec_a["info"]["n_collisions"] + rec_a["info"]["n_wall_collisions"] >= 3
     np.testing.assert_allclose(b.x, a.x, rtol=1e-6)   # float32 inputs: equal up to their rounding
     np.testing.assert_allclose(b.v, a.v, rtol=1e-5, atol=1e-7)
 
@@ -457,7 +457,7 @@ def resumed():
 
 def test_a_run_resumed_from_its_final_state_ends_bit_for_bit_where_the_uninterrupted_run_ends(resumed):
     (whole, _), _, (second, rec) = resumed
-    assert rec["n_collisions"] > 1000 and rec["n_wall_collisions"] > 100 and rec["n_tc_collisions"] > 100
+    assert rec["info"]["n_collisions"] > 1000 and rec["info"]["n_wall_collisions"] > 100 and rec["info"]["n_tc_collisions"] > 100
     for f in ("x", "v", "omega", "t"):
         assert np.array_equal(getattr(second, f), getattr(whole, f)), f
     for f in dataclasses.fields(ed.EDState):    # and the engine is in the same state, event queue included

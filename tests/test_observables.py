@@ -9,6 +9,7 @@ import pytest
 import jaxgran as jg
 import jaxgran.ed
 from jaxgran import observables as ob
+from jaxgran.neighbours import close_pairs
 from jaxgran.scenes import bouncing_ball, hex_lattice
 
 G = 9.81
@@ -237,7 +238,7 @@ def test_neighbour_search_finds_the_same_links_as_all_pairs():
     rng = np.random.default_rng(1)
     x = rng.uniform(0, 10 * D, (300, 2))
     r = np.full(300, D / 2)
-    i, j = ob._close_pairs(x, r, 0.1 * D)
+    i, j = close_pairs(x, r, 0.1 * D)
     dist = np.linalg.norm(x[:, None] - x[None], axis=-1) - D
     ii, jj = np.nonzero(np.triu(dist < 0.1 * D, k=1))
     assert sorted(zip(i.tolist(), j.tolist())) == sorted(zip(ii.tolist(), jj.tolist()))

@@ -18,6 +18,7 @@ from ._cells import cell_hash, cell_insert, cell_remove, cells_build
 from ._law import collide_kernel
 from ._predict import CROSS_XM, CROSS_XP, CROSS_YM, CROSS_YP, NONE, M, R, T, VX, VY, W, X, Y, at, predict, wall_gap
 from ._queue import tree_build
+from .._walls import WALL_NAMES, WALL_NORMALS
 
 INF = math.inf
 # status codes returned by run()
@@ -26,9 +27,9 @@ OK, COLLAPSE, EVENT_LIMIT, STALLED = 0, 1, 2, 3
 N_PAIR, N_WALL, N_CROSS, N_STALE, N_EVENTS, N_TC, N_SMOOTH = range(7)
 # float statistics
 MAX_OVERLAP, T_FAIL = range(2)
-# wall normals (from the wall into the domain), order left, right, bottom, top
-_NX = (1.0, -1.0, 0.0, 0.0)
-_NY = (0.0, 0.0, 1.0, -1.0)
+# inward wall normals by wall index (numba reads global tuples as constants)
+_NX = tuple(WALL_NORMALS[w][0] for w in WALL_NAMES)
+_NY = tuple(WALL_NORMALS[w][1] for w in WALL_NAMES)
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -7,14 +7,16 @@ import time
 
 import numpy as np
 
-from .._types import WALL_NAMES, Params, Scene, State
+from .. import _run
+from .._types import Params, Scene, State
 from .._validate import check_all, check_t_end
+from .._walls import WALL_NAMES
 from . import _engine as E
 from ._state import EDState
 
 __all__ = ["simulate", "InelasticCollapseError", "EventLimitError", "RECORDS"]
 
-RECORDS = ("states", "impacts", "impulse", "wall_impulse")
+RECORDS = _run.RECORDABLE   # the same names as jaxgran.simulate's
 MAX_STREAK = 100  # consecutive collisions of one particle < min_dt apart that mean collapse
 
 
@@ -50,9 +52,9 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              ``tc_smooth`` defaults to tc / 100 and must lie in [0, tc].
              ``tc = 0`` switches the model off.
     record:  names among "states", "impacts", "impulse", "wall_impulse".
-    every:   output and bin interval, s; (t_end - t) / every must be an integer.
-             None: one interval, the whole run (states at t and t_end), as in
-             ``jaxgran.simulate``.
+    every:   output and bin interval, s; (t_end - t) / every must be a whole
+             number (``jaxgran._run.time_grid``).  None: one interval, the whole
+             run (states at t and t_end), as in ``jaxgran.simulate``.
     max_events: raise ``EventLimitError`` beyond this many events (None: no cap).
     min_dt:  s; a particle with 100 consecutive collisions each less than
              ``min_dt`` after its previous one is in inelastic collapse:
@@ -65,9 +67,8 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     the collapse guard read).  Given a State whose ``contacts`` is an EDState,
     ``simulate`` continues that event sequence instead of predicting afresh,
     so a run 0 -> T1 -> T2 and a run 0 -> T2 give bit-identical final states,
-    and records over [T1, T2) that are bit-identical where their output times
-    are (``T1 + k every`` and ``0 + (k1 + k) every`` can differ in the last
-    bit: choose T1 and every as binary fractions, e.g. multiples of 2**-10 s).
+    and, with T1 a multiple k1 of ``every``, bit-identical records over
+    [T1, T2): output times are counted in intervals, (k1 + k) every, in both.
     The EDState must belong to the state: the same N, t and radii, the same
     gravity and walls, and x, v, omega equal to its particles flown to t,
     else ValueError; params, tc, masses and the records may change.  Any other
@@ -81,11 +82,12 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
       impulse (K, N): per-particle sum of |dP_n| per bin, kg m/s;
       wall_impulse (K, 4, 2): impulse exerted by the particles on the walls
           left, right, bottom, top (zero where absent) per bin, kg m/s;
-    and always n_collisions (pairs), n_wall_collisions, n_cell_crossings,
-    n_stale_events, n_tc_collisions (made elastic by the TC model),
-    n_tc_smooth_collisions (of those, also smooth), n_events,
-    max_overlap (m, largest overlap seen at any event or output time),
-    wall_time_s, events_per_second, collisions_per_second (pair + wall).
+    and always ``info``, the run's statistics, as for ``jaxgran.simulate``:
+    max_overlap (m, largest overlap seen at any event or output time) and
+    wall_time_s, then n_collisions (pairs), n_wall_collisions,
+    n_cell_crossings, n_stale_events, n_tc_collisions (made elastic by the TC
+    model), n_tc_smooth_collisions (of those, also smooth), n_events,
+    events_per_second, collisions_per_second (pair + wall).
     A state at a time with a collision shows the velocities just before it.
     The first call in a process also loads (or compiles) the numba kernels,
     which ``wall_time_s`` includes.
@@ -98,14 +100,11 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     if max_events is not None and (isinstance(max_events, bool) or not isinstance(max_events, (int, np.integer))
                                    or max_events < 0):
         raise ValueError(f"max_events must be an int >= 0 or None, got {max_events!r}")
-    record = (record,) if isinstance(record, str) else tuple(record)
-    for name in record:
-        if name not in RECORDS:
-            raise ValueError(f"unknown record {name!r}; choose from {RECORDS}")
+    record = _run.normalise_record(record)
     want = {name: name in record for name in RECORDS}
 
     t0, t_end = float(state.t), float(t_end)
-    t_out = _output_times(t0, t_end, every)
+    t_out = _run.time_grid(t0, t_end, every).edges()
     K, n = len(t_out) - 1, np.shape(scene.radius)[0]
     walls = scene.walls
     has_wall = np.array([getattr(walls, w) is not None for w in WALL_NAMES])
@@ -144,21 +143,21 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     final = State(x=x, v=v, omega=P[:, E.W].copy(), t=np.float64(t_end),
                   contacts=_pack(eng, t_end, size, (gx, gy), walls))
 
-    rec = {"t_bins": t_out.copy()}
+    states = None
     if want["states"]:
         out_x[0], out_v[0], out_w[0] = state.x, state.v, state.omega
-        rec.update(t=t_out.copy(), x=out_x, v=out_v, omega=out_w)
-    for name, arr in (("impacts", impacts), ("impulse", impulse), ("wall_impulse", wall_imp)):
-        if want[name]:
-            rec[name] = arr
+        states = (out_x, out_v, out_w)
+    bins = {"impacts": impacts, "impulse": impulse, "wall_impulse": wall_imp}
     n_coll = int(istat[E.N_PAIR] + istat[E.N_WALL])
     rate = (lambda c: c / wall_time) if wall_time > 0 else (lambda c: math.nan)
-    rec.update(
+    info = dict(
+        max_overlap=float(fstat[E.MAX_OVERLAP]), wall_time_s=wall_time,
         n_collisions=int(istat[E.N_PAIR]), n_wall_collisions=int(istat[E.N_WALL]),
         n_cell_crossings=int(istat[E.N_CROSS]), n_stale_events=int(istat[E.N_STALE]),
         n_tc_collisions=int(istat[E.N_TC]), n_tc_smooth_collisions=int(istat[E.N_SMOOTH]),
-        n_events=int(istat[E.N_EVENTS]), max_overlap=float(fstat[E.MAX_OVERLAP]), wall_time_s=wall_time,
-        events_per_second=rate(int(istat[E.N_EVENTS])), collisions_per_second=rate(n_coll))
+        n_events=int(istat[E.N_EVENTS]), events_per_second=rate(int(istat[E.N_EVENTS])),
+        collisions_per_second=rate(n_coll))
+    rec = _run.assemble(record, t_out, info, states=states, bins={k: bins[k] for k in record if k in bins})
     return final, rec
 
 
@@ -188,25 +187,6 @@ def _check_tc(tc, tc_smooth):
     if tc_smooth > tc:
         raise ValueError(f"tc_smooth must lie in [0, tc = {tc!r}] s, got {tc_smooth!r}")
     return tc, tc_smooth
-
-
-def _output_times(t0, t_end, every):
-    """Output times t0, t0 + every, ..., t_end (t0 and t_end if every is None)."""
-    if every is None:
-        return np.array([t0, t_end] if t_end > t0 else [t0])
-    if isinstance(every, bool) or not isinstance(every, (int, float, np.floating, np.integer)):
-        raise TypeError(f"every must be a number of seconds or None, got {every!r}")
-    every = float(every)
-    if not (math.isfinite(every) and every > 0):
-        raise ValueError(f"every must be a finite number of seconds > 0, got {every!r}")
-    ratio = (t_end - t0) / every
-    k = round(ratio)
-    if abs(ratio - k) > 1e-9:
-        raise ValueError(f"(t_end - t) / every must be an integer, got {ratio!r} "
-                         f"(t = {t0!r}, t_end = {t_end!r}, every = {every!r})")
-    t = t0 + every * np.arange(k + 1)
-    t[-1] = t_end
-    return t
 
 
 def _flown(x, v, t_local, t, gx, gy):

@@ -9,12 +9,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Optional, Tuple
 
-from .._types import _pytree, static
+from .._types import pytree_dataclass, static
 
 __all__ = ["EDState"]
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class EDState:
     """The event-driven engine's state at time ``t``, as ``State.contacts``.

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxgran as jg
+from jaxgran import observables as ob
 from jaxgran import scenes
 
 D = 1e-3                                   # diameter of the standard sphere, m
@@ -72,14 +73,11 @@ class Result:
 
     def kinetic(self):
         """(K+1,) kinetic energy incl. rotation at the recorded times."""
-        v, w = np.asarray(self.rec["v"], float), np.asarray(self.rec["omega"], float)
-        m, r = self.m, self.r
-        return 0.5 * np.sum(m * np.sum(v * v, -1), -1) + 0.5 * np.sum(self.scene.q * m * r * r * w * w, -1)
+        e = ob.energies(self.rec, self.scene)
+        return e["kinetic"] + e["rotational"]
 
     def energy(self):
-        x = np.asarray(self.rec["x"], float)
-        g = np.asarray(self.scene.gravity, float)
-        return self.kinetic() - np.sum(self.m * (x @ g), -1)
+        return ob.energies(self.rec, self.scene)["total"]
 
     @property
     def e_ref(self):
@@ -92,8 +90,7 @@ class Result:
 
     def max_overlap(self):
         """the worst overlap of the run, in units of the smallest d."""
-        ov = self.rec["info"]["max_overlap"] if self.case.engine == "cd" else self.rec["max_overlap"]
-        return float(ov) / (2 * self.r.min())
+        return float(self.rec["info"]["max_overlap"]) / (2 * self.r.min())
 
     def finite(self):
         arrays = [self.final.x, self.final.v, self.final.omega]
@@ -102,8 +99,8 @@ class Result:
 
     def com(self):
         """(K+1, 2) centre of mass at the recorded times."""
-        x = np.asarray(self.rec["x"], float)
-        return np.sum(self.m[None, :, None] * x, 1) / self.m.sum()
+        c = ob.centre_of_mass(self.rec, self.scene)
+        return np.stack([c["x"], c["z"]], axis=-1)
 
     def t(self):
         return np.asarray(self.rec["t"], float) - float(self.rec["t"][0])
@@ -361,9 +358,7 @@ def expect_row_falls_straight(res):
 def bottom_force(res, start=-1):
     """Mean force on the floor over the recording intervals from ``start`` on (default: the
     last one), in units of the column's weight."""
-    wi = np.asarray(res.rec["wall_impulse"], float)        # (K, 4, 2), floor = index 2
-    f = -float(np.mean(wi[start:, 2, 1])) / res.case.every
-    return f / (res.m.sum() * G)
+    return float(np.mean(ob.floor_load(res.rec, res.scene)[start:]))
 
 
 def janssen_saturation(res):

@@ -11,7 +11,7 @@ import re
 
 from jaxgran.io import atomic_write
 
-README = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "README.md")
+README = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "README.md")
 
 
 def replace_block(text: str, body: str, begin: str, end: str) -> str:

@@ -1,9 +1,9 @@
 """Measure the paper's findings on jaxgran's runs and print the README's findings table.
 
-    python benchmarks/paper_findings.py                       # ED, presets a and b, seeds 0-7
-    python benchmarks/paper_findings.py --cd-runs DIR         # also the CD runs that
+    python benchmarks/reports/paper_findings.py                       # ED, presets a and b, seeds 0-7
+    python benchmarks/reports/paper_findings.py --cd-runs DIR         # also the CD runs that
                                                               # `jaxgran paper --engine cd --out DIR` wrote
-    python benchmarks/paper_findings.py --write-readme        # replace the table in README.md
+    python benchmarks/reports/paper_findings.py --write-readme        # replace the table in README.md
 
 Each row is one run of the paper's pile (1562 spheres, relaxed, bottom removed at
 t = 0, 0.1 s, records every 1 ms).  Columns (``jaxgran.observables``):
