@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxgran as jg
+from jaxgran import observables as ob
 from jaxgran._stepping import _step
 from jaxgran.scenes import bouncing_ball
 
@@ -50,11 +51,10 @@ def pile(quick):
 
 
 def energy(scene, st):
-    m = np.asarray(scene.mass, float)
-    v = np.asarray(st.v, float)
-    kin = 0.5 * np.sum(m * np.sum(v * v, 1)) + 0.5 * np.sum(
-        scene.q * m * np.asarray(scene.radius, float) ** 2 * np.asarray(st.omega, float) ** 2)
-    return kin, kin + np.sum(m * G * np.asarray(st.x, float)[:, 1])
+    """(kinetic incl. rotation, total) energy of one state, J (``observables.energies``)."""
+    one = {"t": np.zeros(1), **{k: np.asarray(getattr(st, k))[None] for k in ("x", "v", "omega")}}
+    e = ob.energies(one, scene)
+    return float(e["kinetic"][0] + e["rotational"][0]), float(e["total"][0])
 
 
 def error(key, scene, params, state, final, wall_imp, T):
