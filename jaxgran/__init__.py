@@ -8,7 +8,7 @@ Precision: float32 by default; float64 when the user enables ``jax_enable_x64``
 from ._contacts import (ContactCache, OVERFLOW_CELL, OVERFLOW_COLORS, OVERFLOW_DOMAIN,
                         OVERFLOW_NEIGHBORS, OVERFLOW_SKIN, describe_overflow)
 from ._law import collision
-from ._record import RECORDABLE
+from ._run import RECORDABLE
 from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout, simulate, step
 from ._types import Params, Scene, Solver, State, Walls
 

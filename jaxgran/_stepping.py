@@ -18,7 +18,7 @@ from . import _contacts
 from ._contacts import ContactCache, allocate, build, needs_rebuild, describe_overflow
 from . import _run
 from ._record import accumulate, empty_bins, step_observables
-from ._run import RECORDABLE, normalise_record as _normalise_record
+from ._run import normalise_record as _normalise_record
 from ._solver import compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum, wall_contacts
 from ._types import Params, Scene, Solver, State
 from ._validate import check_all, check_t_end, is_concrete

@@ -9,15 +9,17 @@ and numba, float64, one parameter set per run.
                                          record=("states", "impacts"))
 
 numba is imported on first use of an engine name (``simulate``, ``collide``, the
-errors, ``RECORDS``), so that ``EDState``, the engine's checkpoint, loads without it.
+errors), so that ``EDState``, the engine's checkpoint, loads without it.  ``RECORDS``
+is ``jaxgran.RECORDABLE``: both engines record the same names into the same layout.
 """
 
+from .._run import RECORDABLE as RECORDS
 from ._state import EDState
 
 __all__ = ["simulate", "collide", "EDState", "InelasticCollapseError", "EventLimitError", "RECORDS"]
 
 _ENGINE = {"simulate": "._simulate", "InelasticCollapseError": "._simulate", "EventLimitError": "._simulate",
-           "RECORDS": "._simulate", "collide": "._law"}
+           "collide": "._law"}
 
 
 def __getattr__(name):
