@@ -10,7 +10,7 @@ import jaxgran as jg
 import jaxgran.ed
 from jaxgran import _run
 from jaxgran import observables as ob
-from jaxgran.scenes import bouncing_ball
+from jaxgran.scenes import bouncing_ball, box_gas
 
 H0, EPS, G, R = 5e-4, 0.8, 9.81, 0.5e-3   # one sphere dropped 0.5 mm on a floor: one impact at 10.1 ms
 T_END, EVERY = 0.02, 1e-3
@@ -92,3 +92,16 @@ def test_the_clock_counts_ticks_from_a_start_on_the_grid_so_resumed_times_equal_
 def test_records_missing_an_info_statistic_are_refused():
     with pytest.raises(ValueError, match="wall_time_s"):
         _run.assemble((), np.zeros(1), {"max_overlap": 0.0})
+
+
+def test_an_event_driven_run_with_a_progress_bar_is_the_same_run_cut_at_output_times(capfd):
+    scene, params, state = box_gas(40, eps=0.9, mu=0.3, beta0=0.2, gravity=(0.0, -G))
+    runs = [jaxgran.ed.simulate(scene, params, state, 0.02, record=jg.RECORDABLE, every=EVERY, progress=p)
+            for p in (False, True)]
+    assert "100.0%" in capfd.readouterr().err
+    (plain, rec), (shown, rec_shown) = runs
+    assert rec["info"]["n_collisions"] > 100
+    for f in ("x", "v", "omega"):
+        np.testing.assert_array_equal(getattr(shown, f), getattr(plain, f))
+    for key in ("t_bins", "x", "v", "omega", "impacts", "impulse", "wall_impulse"):
+        np.testing.assert_array_equal(rec_shown[key], rec[key], err_msg=key)

@@ -18,6 +18,7 @@ __all__ = ["simulate", "InelasticCollapseError", "EventLimitError", "RECORDS"]
 
 RECORDS = _run.RECORDABLE   # the same names as jaxgran.simulate's
 MAX_STREAK = 100  # consecutive collisions of one particle < min_dt apart that mean collapse
+PROGRESS_STEPS = 100  # engine calls of a run with a progress bar (fewer if it has fewer intervals)
 
 
 class InelasticCollapseError(RuntimeError):
@@ -29,7 +30,7 @@ class EventLimitError(RuntimeError):
 
 
 def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_smooth=None,
-             record=("states",), every=None, max_events=None, min_dt=1e-12):
+             record=("states",), every=None, max_events=None, min_dt=1e-12, progress: bool = False):
     """Event-driven hard-sphere dynamics from ``state.t`` to ``t_end``.
 
     Disks fly on parabolas under ``scene.gravity`` and collide by the paper's
@@ -56,6 +57,8 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              number (``jaxgran._run.time_grid``).  None: one interval, the whole
              run (states at t and t_end), as in ``jaxgran.simulate``.
     max_events: raise ``EventLimitError`` beyond this many events (None: no cap).
+    progress: a progress bar on stderr (``jaxgran._run.Progress``), advanced at
+             output times; the run is the same with it or without.
     min_dt:  s; a particle with 100 consecutive collisions each less than
              ``min_dt`` after its previous one is in inelastic collapse:
              ``InelasticCollapseError`` (a RuntimeError) names it and its last
@@ -131,11 +134,27 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     fail = np.zeros(2, dtype=np.int64)
     limit = np.iinfo(np.int64).max if max_events is None else int(max_events)
 
+    # the engine continues its event sequence exactly from one call to the next, so a
+    # run with a progress bar is the same run cut at output times
+    per_call = max(1, -(-K // PROGRESS_STEPS)) if progress else max(K, 1)
+    bar = _run.Progress(K, progress)
     start = time.perf_counter()
-    status = E.run(*eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
-                   float(min_dt), MAX_STREAK, t_out, size, want["states"], want["impacts"], want["impulse"],
-                   want["wall_impulse"], out_x, out_v, out_w, impacts, impulse, wall_imp, limit,
-                   istat, fstat, fail)
+    j0 = 0
+    while True:
+        j1 = min(K, j0 + per_call)
+        cut = (lambda a, on, extra=1: a[j0:j1 + extra] if on else a)
+        status = E.run(*eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
+                       float(min_dt), MAX_STREAK, t_out[j0:j1 + 1], size, want["states"], want["impacts"],
+                       want["impulse"], want["wall_impulse"], cut(out_x, want["states"]),
+                       cut(out_v, want["states"]), cut(out_w, want["states"]), cut(impacts, want["impacts"], 0),
+                       cut(impulse, want["impulse"], 0), cut(wall_imp, want["wall_impulse"], 0), limit,
+                       istat, fstat, fail)
+        if status != E.OK or j1 >= K:
+            break
+        bar.update(j1 - j0)
+        j0 = j1
+    if status == E.OK:
+        bar.update(K - j0)
     wall_time = time.perf_counter() - start
     _raise_on_failure(status, int(fail[0]), int(fail[1]), float(fstat[E.T_FAIL]), tc, min_dt, max_events, t_end)
 
