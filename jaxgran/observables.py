@@ -24,7 +24,7 @@ import numpy as np
 from .cracks import Crack, cracks, first_crack
 from .neighbours import close_pairs
 from ._walls import WALL_NAMES
-from .records import MissingRecordError, bin_widths, frame_index, need, time_index
+from .records import TIME_TOL, MissingRecordError, bin_widths, frame_index, need, time_index
 
 __all__ = ["MissingRecordError", "collision_rate", "recent_collision_rate", "momentum_transfer_rate", "kinetic_profile",
            "pressure_profile", "spin_map", "velocity_change", "track", "centre_of_mass", "energies", "wall_force",
@@ -85,7 +85,7 @@ def recent_collision_rate(records, t, window: float = 1e-3) -> np.ndarray:
     if not (isinstance(window, (int, float, np.integer, np.floating)) and window > 0):
         raise ValueError(f"window must be a duration > 0 s, got {window!r}")
     k1 = time_index(tb, t, "t")
-    k0 = 0 if tb[k1] - window < tb[0] + 1e-3 * window else time_index(tb, tb[k1] - window, "t - window")
+    k0 = 0 if tb[k1] - window < tb[0] + TIME_TOL * window else time_index(tb, tb[k1] - window, "t - window")
     if k1 == k0:
         return np.zeros(imp.shape[1])
     return imp[k0:k1].sum(axis=0) / ((tb[k1] - tb[k0]) * 1e3)

@@ -49,7 +49,7 @@ def measure(rec, scene) -> dict:
     peak = [ob.pressure_profile(rec, t, scene=scene)[1].max() for t in WINDOWS]
     k = int(np.argmax(peak))
     base = ob.pressure_profile(rec, 0.02, scene=scene)[1].max()
-    sticks = ob.stick_episodes(rec, scene, scenes.paper_index(371))
+    sticks = ob.stick_episodes(rec, scene, scenes.paper_index(scenes.PAPER_TRACKED[0]))
     spin, _ = ob.spin_alternation(rec, scene, float(WINDOWS[k]))
     return dict(v_end=float(com["v_z"][-1]), crack=crack, fine=fine, nc_max=float(nc.max()),
                 nc_t=float(rec["t_bins"][int(np.argmax(nc))]), pp_jump=float(peak[k] / base),
