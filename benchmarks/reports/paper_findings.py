@@ -1,9 +1,9 @@
 """Measure the paper's findings on jaxgran's runs and print the README's findings table.
 
-    python benchmarks/paper_findings.py                       # ED, presets a and b, seeds 0-7
-    python benchmarks/paper_findings.py --cd-runs DIR         # also the CD runs that
+    python benchmarks/reports/paper_findings.py                       # ED, presets a and b, seeds 0-7
+    python benchmarks/reports/paper_findings.py --cd-runs DIR         # also the CD runs that
                                                               # `jaxgran paper --engine cd --out DIR` wrote
-    python benchmarks/paper_findings.py --write-readme        # replace the table in README.md
+    python benchmarks/reports/paper_findings.py --write-readme        # replace the table in README.md
 
 Each row is one run of the paper's pile (1562 spheres, relaxed, bottom removed at
 t = 0, 0.1 s, records every 1 ms).  Columns (``jaxgran.observables``):
@@ -49,7 +49,7 @@ def measure(rec, scene) -> dict:
     peak = [ob.pressure_profile(rec, t, scene=scene)[1].max() for t in WINDOWS]
     k = int(np.argmax(peak))
     base = ob.pressure_profile(rec, 0.02, scene=scene)[1].max()
-    sticks = ob.stick_episodes(rec, scene, scenes.paper_index(371))
+    sticks = ob.stick_episodes(rec, scene, scenes.paper_index(scenes.PAPER_TRACKED[0]))
     spin, _ = ob.spin_alternation(rec, scene, float(WINDOWS[k]))
     return dict(v_end=float(com["v_z"][-1]), crack=crack, fine=fine, nc_max=float(nc.max()),
                 nc_t=float(rec["t_bins"][int(np.argmax(nc))]), pp_jump=float(peak[k] / base),
