@@ -125,23 +125,32 @@ def test_bouncing_ball_apex_heights_fall_as_eps_squared():
     assert set(bounces) == set(range(11))
 
 
-def test_tc_model_brings_bouncing_ball_to_rest_in_a_micro_bounce_shorter_than_tc():
-    # Bounce k (k >= 1) ends a flight of 2 eps^k v0 / g; the first shorter than tc
-    # makes the next collision, and every later one, elastic (TC model), so the
-    # ball settles into a bounce of that period: apex g tau^2 / 8, here ~4e-11 m.
+def test_bouncing_ball_rests_at_the_first_bounce_whose_next_flight_would_be_shorter_than_tc():
+    # Bounce k (k >= 1) sends the ball on a flight of 2 eps^k v0 / g; at the first
+    # bounce whose flight would be shorter than tc the ball stays on the floor.
     eps, h0, tc, t_end = 0.5, 0.01, 1e-5, 0.5
     scene = scene_of(1, walls=jg.Walls(bottom=0.0), gravity=(0.0, -G))
     v0 = np.sqrt(2 * G * h0)
     k = 1
     while 2 * eps**k * v0 / G >= tc:
         k += 1
-    tau = 2 * eps**k * v0 / G
-    t_settle = np.sqrt(2 * h0 / G) + 2 * v0 / G * sum(eps**j for j in range(1, k))
+    t_rest = np.sqrt(2 * h0 / G) + 2 * v0 / G * sum(eps**j for j in range(1, k))   # bounce k
     final, rec = ed.simulate(scene, jg.Params(eps_wall=eps), state_of([[0.0, R + h0]], [[0.0, 0.0]]), t_end, tc=tc)
-    apex = final.x[0, 1] - R + final.v[0, 1] ** 2 / (2 * G)
-    np.testing.assert_allclose(apex, G * tau**2 / 8, rtol=1e-6)
-    assert rec["n_wall_collisions"] - rec["n_tc_collisions"] == k      # the dissipative bounces
-    assert abs(rec["n_wall_collisions"] - (k + (t_end - t_settle) / tau)) <= 1
+    assert (rec["n_wall_collisions"], rec["n_landings"], rec["n_resting"], rec["n_tc_collisions"]) == (k, 1, 1, 0)
+    np.testing.assert_allclose(final.contacts.t_local[0], t_rest, rtol=1e-12)   # its last event: the landing
+    assert final.x[0, 1] == R and np.all(final.v == 0.0)
+
+
+def test_bouncing_ball_comes_to_rest_at_the_sum_of_its_flights():
+    # Launched up from the floor at v0: flights 2 v0 eps^k / g, k = 0, 1, ..., sum 2 v0 / (g (1 - eps)).
+    # It rests at the first bounce whose flight would be shorter than tc: at most tc / (1 - eps) early.
+    eps, v0, tc = 0.9, 0.5, 1e-5
+    total = 2 * v0 / (G * (1 - eps))
+    scene = scene_of(1, walls=jg.Walls(bottom=0.0), gravity=(0.0, -G))
+    final, rec = ed.simulate(scene, jg.Params(eps_wall=eps), state_of([[0.0, R]], [[0.0, v0]]), 2 * total, tc=tc)
+    t_rest = final.contacts.t_local[0]
+    assert total - tc / (1 - eps) < t_rest < total
+    assert rec["n_resting"] == 1 and final.x[0, 1] == R and np.all(final.v == 0.0)
 
 
 def test_three_spheres_in_1d_tc_makes_a_quick_second_collision_elastic():
@@ -203,6 +212,114 @@ def test_collision_count_of_two_balls_and_a_wall_gives_the_digits_of_pi():
     final, rec = ed.simulate(scene, jg.Params(eps=1.0), state_of(x, [[0.0, 0.0], [-0.1, 0.0]]), 1.0)
     assert rec["n_collisions"] + rec["n_wall_collisions"] == 3141
     assert 0 <= final.v[0, 0] <= final.v[1, 0]       # the end: nothing will catch up
+
+
+# ---------------------------------------------------------------------------------------------
+# resting contacts (docs/ed-resting.md)
+
+def on_floor(n=1, gravity=(0.0, -G)):
+    return scene_of(n, walls=jg.Walls(bottom=0.0), gravity=gravity)
+
+
+@pytest.mark.parametrize("t_end", [0.002, 0.05, 2.0])
+def test_readme_first_example_runs_in_ed_with_the_sphere_resting_on_the_floor(t_end):
+    scene = jg.Scene(radius=np.full(2, 5e-4), mass=np.full(2, 1e-3),
+                     walls=jg.Walls(left=0.0, right=1e-2, bottom=0.0), gravity=(0.0, -G), q=0.4)
+    state = state_of([[3e-3, 5e-4], [3.2e-3, 3e-3]], np.zeros((2, 2)))
+    final, rec = ed.simulate(scene, jg.Params(eps=0.9, mu=0.5, beta0=0.2), state, t_end, every=t_end / 8)
+    y0 = rec["x"][:, 0, 1]
+    assert np.all((y0 >= 5e-4) & (y0 < 5e-4 + 0.01 * D))   # sphere 0 stays on the floor (sphere 1 lands on it)
+    assert rec["max_overlap"] < 1e-12 * D
+    e = kinetic_energy(scene, rec["v"], rec["omega"]) + G * np.sum(scene.mass * rec["x"][..., 1], axis=-1)
+    assert np.all(np.diff(e) <= 1e-12 * e[0])          # friction and restitution only dissipate
+    if t_end == 0.002:                                   # before sphere 1 lands: 0 rests, 1 falls freely
+        np.testing.assert_array_equal(final.x[0], state.x[0])
+        np.testing.assert_allclose(final.x[1, 1], 3e-3 - G * t_end**2 / 2, rtol=1e-14)
+    if t_end == 2.0:                                     # both at rest on the floor
+        assert rec["n_resting"] == 2 and np.all(final.x[:, 1] == 5e-4) and np.all(final.v[:, 1] == 0.0)
+
+
+def test_a_sphere_resting_on_the_floor_stays_put_exactly_and_pushes_it_with_its_weight():
+    state = state_of([[2e-3, R]], [[0.0, 0.0]])
+    final, rec = ed.simulate(on_floor(), jg.Params(), state, 1.0, every=0.25, record=("states", "wall_impulse"))
+    np.testing.assert_array_equal(rec["x"][:, 0], np.broadcast_to(state.x[0], (5, 2)))
+    assert np.all(rec["v"] == 0.0) and np.all(rec["omega"] == 0.0)
+    assert rec["n_events"] <= 2 and rec["n_resting"] == 1
+    np.testing.assert_allclose(rec["wall_impulse"][:, 2, 1], -MASS * G * 0.25, rtol=1e-14)
+    assert np.all(rec["wall_impulse"][:, 2, 0] == 0.0)
+
+
+def test_a_sphere_sliding_on_a_rough_floor_decelerates_at_mu_g_then_rolls_at_v0_over_1_plus_q():
+    mu, v0, q = 0.3, 0.1, 0.4
+    t_roll = v0 / ((1 + 1 / q) * mu * G)
+    every = t_roll / 8
+    final, rec = ed.simulate(on_floor(), jg.Params(mu_wall=mu, beta0_wall=0.5), state_of([[0.0, R]], [[v0, 0.0]]),
+                             4 * t_roll, every=every, record=("states", "wall_impulse"))
+    t = rec["t"]
+    sliding = t <= t_roll
+    np.testing.assert_allclose(rec["v"][sliding, 0, 0], v0 - mu * G * t[sliding], rtol=1e-12)
+    np.testing.assert_allclose(rec["omega"][sliding, 0], -mu * G * t[sliding] / (q * R), rtol=1e-12)
+    x_roll = v0 * t_roll - mu * G * t_roll**2 / 2
+    np.testing.assert_allclose(rec["v"][~sliding, 0, 0], v0 / (1 + q), rtol=1e-12)
+    np.testing.assert_allclose(rec["omega"][~sliding, 0], -v0 / ((1 + q) * R), rtol=1e-12)
+    np.testing.assert_allclose(rec["x"][~sliding, 0, 0], x_roll + v0 / (1 + q) * (t[~sliding] - t_roll), rtol=1e-12)
+    assert np.all(rec["x"][:, 0, 1] == R) and np.all(rec["v"][:, 0, 1] == 0.0)
+    assert rec["n_roll_events"] == 1 and rec["n_wall_collisions"] == 1    # the touch at t = 0
+    # friction drags the floor along while the sphere slides (m mu g), not once it rolls
+    np.testing.assert_allclose(rec["wall_impulse"][:, 2, 0].sum(), MASS * mu * G * t_roll, rtol=1e-12)
+
+
+def test_a_sphere_on_a_smooth_floor_slides_freely():
+    final, rec = ed.simulate(on_floor(), jg.Params(mu_wall=0.5, beta0_wall=-1.0),
+                             state_of([[0.0, R]], [[0.1, 0.0]], [30.0]), 0.5)
+    np.testing.assert_allclose(final.x[0], [0.05, R], rtol=1e-14)
+    assert np.all(final.v[0] == [0.1, 0.0]) and final.omega[0] == 30.0
+
+
+@pytest.mark.parametrize("slope, mu", [(0.2, 0.5), (0.6, 0.1)], ids=["rolls", "slides"])
+def test_a_sphere_on_an_incline_rolls_at_g_sin_over_1_plus_q_or_slides_at_g_sin_minus_mu_g_cos(slope, mu):
+    # gravity tilted by `slope` rad: rolling needs tan(slope) <= (1 + q) mu / q
+    q, t_end = 0.4, 0.05
+    g = (G * np.sin(slope), -G * np.cos(slope))
+    final, rec = ed.simulate(on_floor(gravity=g), jg.Params(mu_wall=mu, beta0_wall=0.2),
+                             state_of([[0.0, R]], [[0.0, 0.0]]), t_end)
+    rolls = np.tan(slope) <= (1 + q) * mu / q
+    a = g[0] / (1 + q) if rolls else g[0] - mu * G * np.cos(slope)
+    assert rolls == (slope == 0.2)
+    np.testing.assert_allclose(final.v[0], [a * t_end, 0.0], rtol=1e-12)
+    np.testing.assert_allclose(final.x[0], [a * t_end**2 / 2, R], rtol=1e-12)
+    if rolls:
+        np.testing.assert_allclose(final.omega[0], -a * t_end / R, rtol=1e-12)
+
+
+def test_a_sphere_dropped_onto_a_resting_one_hits_it_at_the_closed_form_time():
+    # A rests on the floor at (0, R); B falls from (b, y0) at rest: contact when y_B = R + sqrt(d^2 - b^2)
+    b, y0 = 0.3 * D, 3 * D
+    t_c = np.sqrt(2 * (y0 - R - np.sqrt(D**2 - b**2)) / G)
+    state = state_of([[0.0, R], [b, y0]], np.zeros((2, 2)))
+    params = jg.Params(eps=0.8, mu=0.4, beta0=0.1)
+    _, rec = ed.simulate(on_floor(2), params, state, t_c * (1 - 1e-9))
+    assert rec["n_collisions"] == 0 and rec["n_resting"] == 1
+    t_end = t_c * (1 + 1e-9)
+    final, rec = ed.simulate(on_floor(2), params, state, t_end, record=("states", "wall_impulse"))
+    # A, pushed into the floor, bounces off it and meets B again at once: the floor's impulse
+    # is what changes the pair's momentum besides gravity
+    assert rec["n_collisions"] >= 1 and rec["max_overlap"] < 1e-12 * D
+    dp = MASS * final.v.sum(axis=0)
+    np.testing.assert_allclose(dp, 2 * MASS * np.array([0.0, -G]) * t_end - rec["wall_impulse"].sum(axis=(0, 1)),
+                               rtol=1e-12, atol=1e-12 * MASS * G * t_end)
+    assert final.v[1, 1] > 0                                 # B bounces
+
+
+def test_a_sliding_sphere_resumed_mid_slide_ends_bit_for_bit_as_the_uninterrupted_run():
+    scene, params = on_floor(), jg.Params(mu_wall=0.3, beta0_wall=0.2)
+    state = state_of([[0.0, R]], [[0.1, 0.0]], [50.0])
+    whole, _ = ed.simulate(scene, params, state, 2.0**-5)
+    first, _ = ed.simulate(scene, params, state, 2.0**-9)
+    second, rec = ed.simulate(scene, params, first, 2.0**-5)
+    assert rec["n_roll_events"] == 1 and first.contacts.rest[0] == 2 + 4    # sliding at the break
+    for f in dataclasses.fields(ed.EDState):
+        assert np.array_equal(getattr(second.contacts, f.name), getattr(whole.contacts, f.name)), f.name
 
 
 # ---------------------------------------------------------------------------------------------
@@ -366,10 +483,24 @@ def test_without_tc_a_ball_on_a_floor_ends_in_inelastic_collapse_error():
         ed.simulate(scene, jg.Params(eps_wall=0.5), state_of([[0.0, R + 0.01]], [[0.0, 0.0]]), 1.0, tc=0.0)
 
 
-def test_a_ball_stopped_dead_on_a_floor_is_a_resting_contact_error_even_with_tc():
+def test_collapse_error_names_the_particles_the_rate_and_the_tc_fix_but_not_eps_0():
     scene = scene_of(1, walls=jg.Walls(bottom=0.0), gravity=(0.0, -G))
-    with pytest.raises(ed.InelasticCollapseError, match="resting contact"):
-        ed.simulate(scene, jg.Params(eps_wall=0.0), state_of([[0.0, R + 0.01]], [[0.0, 0.0]]), 1.0)
+    with pytest.raises(ed.InelasticCollapseError) as err:
+        ed.simulate(scene, jg.Params(eps_wall=0.9), state_of([[0.0, R + 0.01]], [[0.0, 0.0]]), 10.0, tc=0.0)
+    msg = str(err.value)
+    for part in ("particle 0", "bottom wall", "per second", "TC model (tc > 0"):
+        assert part in msg, part
+    assert "eps = 0" not in msg
+
+
+@pytest.mark.parametrize("tc", [1e-5, 0.0])
+def test_a_plastic_ball_rests_on_the_floor_from_its_first_impact(tc):
+    h0 = 0.01
+    scene = scene_of(1, walls=jg.Walls(bottom=0.0), gravity=(0.0, -G))
+    final, rec = ed.simulate(scene, jg.Params(eps_wall=0.0), state_of([[0.0, R + h0]], [[0.0, 0.0]]), 1.0, tc=tc)
+    assert rec["n_wall_collisions"] == 1 and rec["n_resting"] == 1
+    np.testing.assert_allclose(final.contacts.t_local[0], np.sqrt(2 * h0 / G), rtol=1e-12)
+    assert final.x[0, 1] == R and np.all(final.v == 0.0)
 
 
 def test_max_events_stops_the_run_with_an_error():

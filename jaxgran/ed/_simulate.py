@@ -119,7 +119,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
         eng = _unpack(state.contacts, scene)
     else:  # a fresh start (a CD contact cache is ignored)
         eng = _fresh(scene, state, t0, size, wall_pos, has_wall, fstat)
-    P = eng[0]
+    P, rest = eng[0], eng[1]
 
     # unrequested records get dummy arrays that the loop never touches
     out_x = np.zeros((K + 1, n, 2) if want["states"] else (1, 1, 2))
@@ -128,7 +128,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     impacts = np.zeros((K, n) if want["impacts"] else (1, 1), dtype=np.int64)
     impulse = np.zeros((K, n) if want["impulse"] else (1, 1))
     wall_imp = np.zeros((K, 4, 2) if want["wall_impulse"] else (1, 4, 2))
-    istat = np.zeros(7, dtype=np.int64)
+    istat = np.zeros(E.N_ISTAT, dtype=np.int64)
     fail = np.zeros(2, dtype=np.int64)
     limit = np.iinfo(np.int64).max if max_events is None else int(max_events)
 
@@ -140,8 +140,8 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     wall_time = time.perf_counter() - start
     _raise_on_failure(status, int(fail[0]), int(fail[1]), float(fstat[E.T_FAIL]), tc, min_dt, max_events, t_end)
 
-    x, v = _flown(P[:, E.X:E.Y + 1], P[:, E.VX:E.VY + 1], P[:, E.T], t_end, gx, gy)
-    final = State(x=x, v=v, omega=P[:, E.W].copy(), t=np.float64(t_end),
+    x, v, omega = _flown(P, t_end)
+    final = State(x=x, v=v, omega=omega, t=np.float64(t_end),
                   contacts=_pack(eng, t_end, size, (gx, gy), walls))
 
     rec = {"t_bins": t_out.copy()}
@@ -157,6 +157,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
         n_collisions=int(istat[E.N_PAIR]), n_wall_collisions=int(istat[E.N_WALL]),
         n_cell_crossings=int(istat[E.N_CROSS]), n_stale_events=int(istat[E.N_STALE]),
         n_tc_collisions=int(istat[E.N_TC]), n_tc_smooth_collisions=int(istat[E.N_SMOOTH]),
+        n_landings=int(istat[E.N_LAND]), n_roll_events=int(istat[E.N_ROLL]), n_resting=int(np.sum(rest != E.FREE)),
         n_events=int(istat[E.N_EVENTS]), max_overlap=float(fstat[E.MAX_OVERLAP]), wall_time_s=wall_time,
         events_per_second=rate(int(istat[E.N_EVENTS])), collisions_per_second=rate(n_coll))
     return final, rec
@@ -209,34 +210,35 @@ def _output_times(t0, t_end, every):
     return t
 
 
-def _flown(x, v, t_local, t, gx, gy):
-    """Positions and velocities (N, 2) flown from the particles' own times t_local to t."""
-    s = (t - t_local)[:, None]
-    g = np.array([gx, gy])
-    return x + (v + 0.5 * g * s) * s, v + g * s
+def _flown(P, t):
+    """Positions, velocities (N, 2) and spins (N,) of particle rows P flown from their own times to t."""
+    s = t - P[:, E.T]
+    a = P[:, E.AX:E.AY + 1]
+    x, v = P[:, E.X:E.Y + 1], P[:, E.VX:E.VY + 1]
+    return x + (v + 0.5 * a * s[:, None]) * s[:, None], v + a * s[:, None], P[:, E.W] + P[:, E.AW] * s
 
 
 def _fresh(scene, state, t0, size, wall_pos, has_wall, fstat):
     """The engine's arguments for a run that starts at t0: every event predicted afresh."""
     P = _particles(scene, state, t0)
     n = P.shape[0]
+    rest = np.full(n, E.FREE, dtype=np.int64)  # resting contacts: none yet (a wall event at s = 0 makes them)
     count = np.zeros(n, dtype=np.int64)       # collisions of each particle: dates pair events
     lastp = np.full(n, E.NONE, dtype=np.int64)  # each particle's last collision partner
     tlast = np.full(n, -math.inf)             # and its time (TC model, collapse guard)
     streak = np.zeros(n, dtype=np.int64)
-    gx, gy = (float(g) for g in scene.gravity)
-    cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c = E.start(P, t0, size, gx, gy, wall_pos, has_wall,
+    cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c = E.start(P, rest, t0, size, wall_pos, has_wall,
                                                                    count, lastp, fstat)
     loop = np.array([0.0, t0])
-    return (P, cx, cy, head, nxt, prv, int(mask), int(shift), ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop)
+    return (P, rest, cx, cy, head, nxt, prv, int(mask), int(shift), ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop)
 
 
 def _pack(eng, t, size, gravity, walls):
     """The EDState of the engine's arguments ``eng`` (``_fresh``) after a run to t (copies)."""
-    P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop = eng
+    P, rest, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop = eng
     return EDState(
         t=np.float64(t), x=P[:, E.X:E.Y + 1].copy(), v=P[:, E.VX:E.VY + 1].copy(), t_local=P[:, E.T].copy(),
-        omega=P[:, E.W].copy(), radius=P[:, E.R].copy(), cell=np.stack([cx, cy], axis=1),
+        omega=P[:, E.W].copy(), accel=P[:, E.AX:E.AW + 1].copy(), rest=rest.copy(), radius=P[:, E.R].copy(), cell=np.stack([cx, cy], axis=1),
         head=head.copy(), next=nxt.copy(), prev=prv.copy(), event_t=ev_t.copy(), event_code=ev_p.copy(),
         event_count=ev_c.copy(), count=count.copy(), last_partner=lastp.copy(), last_time=tlast.copy(),
         streak=streak.copy(), loop=loop.copy(), n=int(P.shape[0]), cell_size=float(size), mask=int(mask),
@@ -247,16 +249,17 @@ def _pack(eng, t, size, gravity, walls):
 def _unpack(ck, scene):
     """The engine's arguments (as ``_fresh``) continuing from EDState ``ck``, as fresh arrays."""
     n = ck.n
-    P = np.empty((n, 8))
+    P = np.empty((n, E.NCOL))
     P[:, E.X:E.Y + 1] = ck.x
     P[:, E.VX:E.VY + 1] = ck.v
     P[:, E.T] = ck.t_local
     P[:, E.R] = ck.radius
     P[:, E.W] = ck.omega
+    P[:, E.AX:E.AW + 1] = ck.accel
     P[:, E.M] = np.asarray(scene.mass, dtype=float)   # masses may change: predictions do not use them
     i64 = (lambda a: np.array(a, dtype=np.int64))
     cell = i64(ck.cell)
-    return (P, cell[:, 0].copy(), cell[:, 1].copy(), i64(ck.head), i64(ck.next), i64(ck.prev), int(ck.mask),
+    return (P, i64(ck.rest), cell[:, 0].copy(), cell[:, 1].copy(), i64(ck.head), i64(ck.next), i64(ck.prev), int(ck.mask),
             int(ck.shift), np.array(ck.event_t, dtype=float), i64(ck.event_code), i64(ck.event_count),
             i64(ck.count), i64(ck.last_partner), np.array(ck.last_time, dtype=float), i64(ck.streak),
             np.array(ck.loop, dtype=float))
@@ -268,7 +271,7 @@ def _check_checkpoint(ck, scene, state, size):
     fix = "pass the final state that jaxgran.ed.simulate returned, unchanged, or contacts=None to start afresh"
     if ck.n != n:
         raise ValueError(f"State.contacts is an EDState of N = {ck.n} particles, the scene has N = {n}; {fix}")
-    shapes = dict(x=(n, 2), v=(n, 2), t_local=(n,), omega=(n,), radius=(n,), cell=(n, 2), next=(n,),
+    shapes = dict(x=(n, 2), v=(n, 2), t_local=(n,), omega=(n,), accel=(n, 3), rest=(n,), radius=(n,), cell=(n, 2), next=(n,),
                   prev=(n,), event_t=(n + 1,), event_code=(n,), event_count=(n,), count=(n,),
                   last_partner=(n,), last_time=(n,), streak=(n,), loop=(2,), t=(),
                   head=(ck.mask + 1,))
@@ -285,23 +288,24 @@ def _check_checkpoint(ck, scene, state, size):
     if ck.gravity != gravity or ck.walls != walls:
         raise ValueError(f"the EDState was predicted with gravity {ck.gravity} and walls {ck.walls}, the scene "
                          f"has gravity {gravity} and walls {walls}; {fix}")
-    x, v = _flown(np.asarray(ck.x, float), np.asarray(ck.v, float), np.asarray(ck.t_local, float), float(ck.t),
-                  *gravity)
-    for name, want, got in (("x", x, state.x), ("v", v, state.v), ("omega", np.asarray(ck.omega), state.omega)):
+    x, v, omega = _flown(_unpack(ck, scene)[0], float(ck.t))
+    for name, want, got in (("x", x, state.x), ("v", v, state.v), ("omega", omega, state.omega)):
         if not np.array_equal(np.asarray(got, dtype=float), want):
             raise ValueError(f"State.{name} differs from the EDState's particles at t = {float(ck.t)!r} s "
                              f"(it belongs to another state); {fix}")
 
 
 def _particles(scene, state, t0):
-    """The engine's particle rows (x, y, vx, vy, t, r, omega, m), all at t0."""
-    P = np.empty((np.shape(scene.radius)[0], 8))
+    """The engine's particle rows (x, y, vx, vy, t, r, omega, m, ax, ay, alpha), all at t0, flying."""
+    P = np.empty((np.shape(scene.radius)[0], E.NCOL))
     P[:, E.X:E.Y + 1] = np.asarray(state.x, dtype=float)
     P[:, E.VX:E.VY + 1] = np.asarray(state.v, dtype=float)
     P[:, E.T] = t0
     P[:, E.R] = np.asarray(scene.radius, dtype=float)
     P[:, E.W] = np.asarray(state.omega, dtype=float)
     P[:, E.M] = np.asarray(scene.mass, dtype=float)
+    P[:, E.AX:E.AY + 1] = np.asarray(scene.gravity, dtype=float)
+    P[:, E.AW] = 0.0
     return P
 
 
@@ -310,18 +314,24 @@ def _partner(code):
 
 
 def _raise_on_failure(status, i, code, t, tc, min_dt, max_events, t_end):
+    if tc == 0:
+        fix = ("switch on the TC model (tc > 0, e.g. the default 1e-5 s): it makes collisions that follow a "
+               "partner's previous one within tc elastic, and lets particles rest on walls")
+    else:
+        fix = (f"the TC model with tc = {tc!r} s did not stop it: a larger tc (or tc_smooth = tc, which makes "
+               "every collision within tc dissipation-free) makes more of these collisions elastic")
     if status == E.COLLAPSE:
-        hint = ("switch on the TC model (tc > 0, e.g. 1e-5 s)" if tc == 0 else
-                "with eps = 0 a particle comes to rest on a wall, a resting contact that instantaneous "
-                "collisions cannot hold")
         raise InelasticCollapseError(
-            f"inelastic collapse at t = {t!r} s: particle {i} had {MAX_STREAK} consecutive collisions "
-            f"less than min_dt = {min_dt!r} s apart, the last with {_partner(code)}; {hint}")
+            f"inelastic collapse at t = {t!r} s: particle {i} had {MAX_STREAK} consecutive collisions each "
+            f"less than min_dt = {min_dt!r} s after the previous one (a rate above {1 / min_dt:.3g} per "
+            f"second), the last with {_partner(code)}; infinitely many collisions in finite time, which "
+            f"an event-driven engine cannot pass; {fix}")
     if status == E.STALLED:
         raise InelasticCollapseError(
-            f"the event loop stopped advancing at t = {t!r} s (particle {i}, next event with "
-            f"{_partner(code) if code >= -4 else 'a cell boundary'}); a resting contact "
-            f"(eps = 0 on a floor?) cannot be represented by instantaneous collisions")
+            f"the event loop stopped advancing at t = {t!r} s: more than a million events at that same "
+            f"time, the last of particle {i} with "
+            f"{_partner(code) if code >= -4 else 'a cell boundary'} (a contact that keeps closing at zero "
+            f"approach speed, e.g. a sphere placed exactly on a resting one); {fix}")
     if status == E.EVENT_LIMIT:
         raise EventLimitError(f"more than max_events = {max_events} events before t_end = {t_end!r} s "
                               f"(reached t = {t!r} s)")

@@ -34,7 +34,13 @@ class EDState:
       t ()                   time of the checkpoint, s;
       x (N, 2), v (N, 2)     position (m) and velocity (m/s) at t_local;
       t_local (N,)           the particle's own time, s (<= t);
-      omega (N,)             spin, rad/s (constant between events);
+      omega (N,)             spin at t_local, rad/s;
+      accel (N, 3)           acceleration (m/s^2, x and y) and spin rate (rad/s^2)
+                             from t_local on: gravity and 0 in flight, those of
+                             rolling or sliding in a resting contact;
+      rest (N,) int          resting contact: -1 none, w (0..3: left, right,
+                             bottom, top) rolling or smooth on wall w, w + 4
+                             sliding on it (docs/ed-resting.md);
       radius (N,)            m, the radii the events were predicted with;
       cell (N, 2) int        the particle's cell (changed by crossing events,
                              so not always floor(x / cell_size) to the last bit);
@@ -44,10 +50,10 @@ class EDState:
       event_t (N + 1,)       the time of each particle's queued event, s
                              (entry N is a sentinel, inf);
       event_code (N,) int    its partner (>= 0), wall (-1..-4), cell crossing
-                             (-5..-8) or none (-9);
+                             (-5..-8), none (-9) or the end of a slide (-10);
       event_count (N,) int   the partner's collision count when it was
                              predicted (a mismatch makes it stale);
-      count (N,) int         collisions of each particle;
+      count (N,) int         collisions of each particle (and ends of slides);
       last_partner (N,) int  the partner code of its last collision (-9: none);
       last_time (N,)         the time of its last collision, s (-inf: none;
                              the TC model reads it);
@@ -61,6 +67,8 @@ class EDState:
     v: Any
     t_local: Any
     omega: Any
+    accel: Any
+    rest: Any
     radius: Any
     cell: Any
     head: Any
