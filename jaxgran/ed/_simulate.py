@@ -49,6 +49,19 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              beads at 0.05-0.1 m/s and the CD solver's default step;
              ``tc_smooth`` defaults to tc / 100 and must lie in [0, tc].
              ``tc = 0`` switches the model off.
+    Resting contacts (docs/ed-resting.md): a wall collision that gravity
+             presses on and that the TC model left dissipative, whose
+             outgoing normal speed u would give a flight 2 u / |g_n| shorter
+             than tc (or u = 0, for any tc: a sphere placed on the floor at
+             rest, eps_wall = 0), leaves the sphere resting on the wall: it
+             rolls, or slides with Coulomb friction mu_wall until it rolls
+             (beta0_wall = -1 or mu_wall = 0: it slides freely), until a
+             collision lifts it or pushes it into the wall.  A collision with
+             a resting sphere keeps it there only if its normal speed is 0 or,
+             in a collision the TC model left dissipative, below |g_n| tc / 2.
+             So a pile whose bottom spheres are kept rattling by TC-elastic
+             collisions (every few tc) does not rest on the floor: it goes on
+             with TC micro-collisions, as without resting contacts.
     record:  names among "states", "impacts", "impulse", "wall_impulse".
     every:   output and bin interval, s; (t_end - t) / every must be an integer.
              None: one interval, the whole run (states at t and t_end), as in
@@ -56,8 +69,8 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     max_events: raise ``EventLimitError`` beyond this many events (None: no cap).
     min_dt:  s; a particle with 100 consecutive collisions each less than
              ``min_dt`` after its previous one is in inelastic collapse:
-             ``InelasticCollapseError`` (a RuntimeError) names it and its last
-             partner.  So is a loop that stops advancing time.
+             ``InelasticCollapseError`` (a RuntimeError) names it, its last
+             partner and the fix.  So is a loop that stops advancing time.
 
     Checkpoint and resume: ``final_state.contacts`` is a ``jaxgran.ed.EDState``, the
     engine's own state (each particle at the time of its last event, the cell
@@ -70,7 +83,8 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     bit: choose T1 and every as binary fractions, e.g. multiples of 2**-10 s).
     The EDState must belong to the state: the same N, t and radii, the same
     gravity and walls, and x, v, omega equal to its particles flown to t,
-    else ValueError; params, tc, masses and the records may change.  Any other
+    else ValueError; params, tc, masses and the records may change (a sphere
+    sliding at the checkpoint keeps its friction until its next event).  Any other
     ``contacts`` (a CD contact cache) is ignored: a fresh start.
 
     Returns ``(final_state, records)``: a ``State`` of float64 NumPy arrays at
@@ -78,12 +92,15 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
       t (K+1,), x (K+1, N, 2), v (K+1, N, 2), omega (K+1, N): states at t;
       t_bins (K+1,): bin edges; bin k is [t_bins[k], t_bins[k+1]);
       impacts (K, N) int: collisions per particle (pair and wall) per bin;
-      impulse (K, N): per-particle sum of |dP_n| per bin, kg m/s;
+      impulse (K, N): per-particle sum of |dP_n| per bin over collisions, kg m/s;
       wall_impulse (K, 4, 2): impulse exerted by the particles on the walls
-          left, right, bottom, top (zero where absent) per bin, kg m/s;
+          left, right, bottom, top (zero where absent) per bin, kg m/s,
+          collisions and resting contacts (weight and friction) alike;
     and always n_collisions (pairs), n_wall_collisions, n_cell_crossings,
     n_stale_events, n_tc_collisions (made elastic by the TC model),
-    n_tc_smooth_collisions (of those, also smooth), n_events,
+    n_tc_smooth_collisions (of those, also smooth), n_landings (wall
+    collisions that ended in a resting contact), n_roll_events (slides that
+    ended in rolling), n_resting (spheres resting at t_end), n_events,
     max_overlap (m, largest overlap seen at any event or output time),
     wall_time_s, events_per_second, collisions_per_second (pair + wall).
     A state at a time with a collision shows the velocities just before it.
@@ -238,7 +255,8 @@ def _pack(eng, t, size, gravity, walls):
     P, rest, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop = eng
     return EDState(
         t=np.float64(t), x=P[:, E.X:E.Y + 1].copy(), v=P[:, E.VX:E.VY + 1].copy(), t_local=P[:, E.T].copy(),
-        omega=P[:, E.W].copy(), accel=P[:, E.AX:E.AW + 1].copy(), rest=rest.copy(), radius=P[:, E.R].copy(), cell=np.stack([cx, cy], axis=1),
+        omega=P[:, E.W].copy(), accel=P[:, E.AX:E.AW + 1].copy(), rest=rest.copy(), radius=P[:, E.R].copy(),
+        cell=np.stack([cx, cy], axis=1),
         head=head.copy(), next=nxt.copy(), prev=prv.copy(), event_t=ev_t.copy(), event_code=ev_p.copy(),
         event_count=ev_c.copy(), count=count.copy(), last_partner=lastp.copy(), last_time=tlast.copy(),
         streak=streak.copy(), loop=loop.copy(), n=int(P.shape[0]), cell_size=float(size), mask=int(mask),
@@ -259,7 +277,8 @@ def _unpack(ck, scene):
     P[:, E.M] = np.asarray(scene.mass, dtype=float)   # masses may change: predictions do not use them
     i64 = (lambda a: np.array(a, dtype=np.int64))
     cell = i64(ck.cell)
-    return (P, i64(ck.rest), cell[:, 0].copy(), cell[:, 1].copy(), i64(ck.head), i64(ck.next), i64(ck.prev), int(ck.mask),
+    return (P, i64(ck.rest), cell[:, 0].copy(), cell[:, 1].copy(), i64(ck.head), i64(ck.next), i64(ck.prev),
+            int(ck.mask),
             int(ck.shift), np.array(ck.event_t, dtype=float), i64(ck.event_code), i64(ck.event_count),
             i64(ck.count), i64(ck.last_partner), np.array(ck.last_time, dtype=float), i64(ck.streak),
             np.array(ck.loop, dtype=float))
@@ -271,7 +290,8 @@ def _check_checkpoint(ck, scene, state, size):
     fix = "pass the final state that jaxgran.ed.simulate returned, unchanged, or contacts=None to start afresh"
     if ck.n != n:
         raise ValueError(f"State.contacts is an EDState of N = {ck.n} particles, the scene has N = {n}; {fix}")
-    shapes = dict(x=(n, 2), v=(n, 2), t_local=(n,), omega=(n,), accel=(n, 3), rest=(n,), radius=(n,), cell=(n, 2), next=(n,),
+    shapes = dict(x=(n, 2), v=(n, 2), t_local=(n,), omega=(n,), accel=(n, 3), rest=(n,), radius=(n,), cell=(n, 2),
+                  next=(n,),
                   prev=(n,), event_t=(n + 1,), event_code=(n,), event_count=(n,), count=(n,),
                   last_partner=(n,), last_time=(n,), streak=(n,), loop=(2,), t=(),
                   head=(ck.mask + 1,))

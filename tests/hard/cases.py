@@ -161,9 +161,9 @@ def falling(**kw):
     return lambda: scenes.falling_pile("a", n=PILE_N, bottom=False, relaxed=False, **kw)
 
 
-def resting(delta=0.01, v_rms=0.05, **kw):
-    """The same 200 spheres on a floor (the 'dense pile')."""
-    return lambda: scenes.falling_pile("a", n=PILE_N, bottom=True, delta=delta, v_rms=v_rms, relaxed=False, **kw)
+def resting(delta=0.01, v_rms=0.05, n=PILE_N, **kw):
+    """The same 200 spheres on a floor (the 'dense pile'); ``n`` fewer or more rows."""
+    return lambda: scenes.falling_pile("a", n=n, bottom=True, delta=delta, v_rms=v_rms, relaxed=False, **kw)
 
 
 def _jnp_state(x, v=None, omega=None):
@@ -397,6 +397,18 @@ def expect_janssen(res):
                                            f"({sat / 2:.3g}) <= floor force / weight <= 1.02")
 
 
+def expect_ed_settles(ke_frac):
+    """Total energy never rises between records (1e-12 E_ref: round-off), and the final kinetic energy
+    (with rotation) is below ``ke_frac`` E_ref = M g d."""
+    def f(res):
+        rise = float(np.max(np.diff(res.energy())) / res.e_ref)
+        k = res.kinetic()[-1] / res.e_ref
+        ok = rise <= 1e-12 and k <= ke_frac
+        return ok, k, (f"settles: energy only decreases (largest rise {rise:.1g} E_ref <= 1e-12), "
+                       f"final kinetic energy <= {ke_frac:g} E_ref")
+    return f
+
+
 def expect_ed_no_overlap(res):
     ov = res.max_overlap()
     return ov <= 1e-9, ov, "ED keeps spheres apart: overlap <= 1e-9 d"
@@ -491,9 +503,17 @@ CASES = {c.name: c for c in [
          resting(), 0.02, 1e-3, engine="ed", expect=expect_ed_no_overlap),
     Case("ed_falling_pile", "ED with the TC model on the falling pile: no overlap",
          falling(), 0.02, 1e-3, engine="ed", expect=expect_ed_no_overlap),
+    # settling onto a floor: energy only decreases, the pile comes to rest (TC micro-collisions of ~1e-7 s
+    # go on in it: its bottom spheres are kept rattling, so they do not rest on the floor), no overlap
+    Case("ed_pile_settles", "ED: 98 spheres dropped through 0.01 d gaps onto a floor settle (TC model)",
+         resting(v_rms=0.0, n=100), 0.02, 1e-3, engine="ed", overlap_tol=1e-9, energy_tol=1e-12,
+         expect=expect_ed_settles(1e-5)),
+    Case("ed_dense_pile_settles_slow", "ED: the 200-sphere dense pile (v_rms 0.05 m/s) settles on its floor",
+         resting(), 0.05, 1e-3, engine="ed", overlap_tol=1e-9, energy_tol=1e-12,
+         expect=expect_ed_settles(1e-5)),
 ]}
 
 # cases that run only in the slow job (minutes each, or known to end in an error after minutes)
-SLOW = ("projectile_100", "coarse_dt_long", "column_1000", "column_wide_slow")
+SLOW = ("projectile_100", "coarse_dt_long", "column_1000", "column_wide_slow", "ed_dense_pile_settles_slow")
 # cases the engine runs in float64 only
 FLOAT64_ONLY = tuple(name for name, c in CASES.items() if c.engine == "ed")
