@@ -23,7 +23,7 @@ from numba import njit
 
 from ._cells import cell_hash, cell_insert, cell_remove, cells_build
 from ._law import collide_kernel
-from ._predict import (AW, AX, AY, CROSS_XM, CROSS_XP, CROSS_YM, CROSS_YP, FREE, NCOL, NONE, NX, NY,  # noqa: F401
+from ._predict import (ACCEL, AW, AX, AY, CROSS_XM, CROSS_XP, CROSS_YM, CROSS_YP, FREE, NCOL, NONE, NX, NY,  # noqa: F401
                        ROLL, M, R, T, VX, VY, W, X, Y, at, predict, spin_at, wall_gap)
 from ._queue import tree_build
 from ._rest import fly, land, normal_speed, slide

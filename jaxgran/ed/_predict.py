@@ -1,7 +1,7 @@
 """Event prediction: a particle's next collision, wall contact, cell crossing or end of slip.
 
-Particles are rows of ``P`` (float64, (N, 11)): x, y, vx, vy, t, r, omega, m,
-ax, ay, alpha, each stored at its own time t (Lubachevsky's lazy update) and
+Particles are rows of ``P`` (float64, (N, 11)): x, y, vx, vy, t, r, ax, ay,
+omega, m, alpha (what a prediction reads of a neighbour first, together), each stored at its own time t (Lubachevsky's lazy update) and
 moving on the parabola x + v s + a s^2 / 2, spin omega + alpha s, until an
 event touches it.  A flying particle has a = gravity, alpha = 0; one in a
 resting contact with a wall (``rest``, see ``_rest``) has no normal
@@ -28,8 +28,9 @@ from ._cells import cell_hash
 from ._queue import tree_update
 from ._roots import gap_closes, pair_closes, pair_closes_accel
 
-X, Y, VX, VY, T, R, W, M, AX, AY, AW = range(11)
+X, Y, VX, VY, T, R, AX, AY, W, M, AW = range(11)
 NCOL = 11
+ACCEL = (AX, AY, AW)    # EDState.accel's columns
 CROSS_XP, CROSS_XM, CROSS_YP, CROSS_YM, NONE, ROLL = -5, -6, -7, -8, -9, -10
 FREE = -1          # rest[i]: flying; w in 0..3: resting on wall w (rolling or smooth); w + 4: sliding on it
 # wall normals (from the wall into the domain), order left, right, bottom, top; tangent t = (-n_y, n_x)

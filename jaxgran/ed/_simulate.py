@@ -255,7 +255,7 @@ def _pack(eng, t, size, gravity, walls):
     P, rest, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop = eng
     return EDState(
         t=np.float64(t), x=P[:, E.X:E.Y + 1].copy(), v=P[:, E.VX:E.VY + 1].copy(), t_local=P[:, E.T].copy(),
-        omega=P[:, E.W].copy(), accel=P[:, E.AX:E.AW + 1].copy(), rest=rest.copy(), radius=P[:, E.R].copy(),
+        omega=P[:, E.W].copy(), accel=P[:, list(E.ACCEL)].copy(), rest=rest.copy(), radius=P[:, E.R].copy(),
         cell=np.stack([cx, cy], axis=1),
         head=head.copy(), next=nxt.copy(), prev=prv.copy(), event_t=ev_t.copy(), event_code=ev_p.copy(),
         event_count=ev_c.copy(), count=count.copy(), last_partner=lastp.copy(), last_time=tlast.copy(),
@@ -273,7 +273,7 @@ def _unpack(ck, scene):
     P[:, E.T] = ck.t_local
     P[:, E.R] = ck.radius
     P[:, E.W] = ck.omega
-    P[:, E.AX:E.AW + 1] = ck.accel
+    P[:, list(E.ACCEL)] = ck.accel
     P[:, E.M] = np.asarray(scene.mass, dtype=float)   # masses may change: predictions do not use them
     i64 = (lambda a: np.array(a, dtype=np.int64))
     cell = i64(ck.cell)
@@ -316,7 +316,7 @@ def _check_checkpoint(ck, scene, state, size):
 
 
 def _particles(scene, state, t0):
-    """The engine's particle rows (x, y, vx, vy, t, r, omega, m, ax, ay, alpha), all at t0, flying."""
+    """The engine's particle rows (x, y, vx, vy, t, r, ax, ay, omega, m, alpha), all at t0, flying."""
     P = np.empty((np.shape(scene.radius)[0], E.NCOL))
     P[:, E.X:E.Y + 1] = np.asarray(state.x, dtype=float)
     P[:, E.VX:E.VY + 1] = np.asarray(state.v, dtype=float)
