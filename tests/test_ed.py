@@ -83,6 +83,50 @@ def test_numba_law_equals_jax_law_on_random_collisions():
             np.testing.assert_allclose(g, w[k], rtol=1e-12, atol=1e-12 * (1 + np.max(np.abs(w[k]))))
 
 
+def _first_contact_by_sampling(dr, dv, da, sigma, s_max, n=20001):
+    """First s where |dr + dv s + da s^2 / 2| falls to sigma: a fine grid, then bisection (reference)."""
+    gap = (lambda s: np.linalg.norm(dr + dv * s + 0.5 * da * s * s) - sigma)
+    s = np.linspace(0.0, s_max, n)
+    g = np.linalg.norm(dr[None] + dv[None] * s[:, None] + 0.5 * da[None] * s[:, None] ** 2, axis=1) - sigma
+    hit = np.nonzero((g[:-1] > 0) & (g[1:] <= 0))[0]
+    if len(hit) == 0:
+        return np.inf
+    a, b = s[hit[0]], s[hit[0] + 1]
+    for _ in range(100):
+        m = 0.5 * (a + b)
+        a, b = (m, b) if gap(m) > 0 else (a, m)
+    return a
+
+
+def test_contact_time_under_a_relative_acceleration_is_the_first_root_of_the_quartic():
+    from jaxgran.ed._roots import pair_closes_accel
+
+    rng = np.random.default_rng(5)
+    found = 0
+    for case in range(300):
+        sigma = D
+        ang = rng.uniform(0, 2 * np.pi)
+        dr = np.array([np.cos(ang), np.sin(ang)]) * rng.uniform(1.01, 3.0) * sigma
+        dv, da = rng.normal(size=2) * 0.05, rng.normal(size=2) * G
+        want = _first_contact_by_sampling(dr, dv, da, sigma, 0.05)
+        got = pair_closes_accel(*dr, *dv, *da, sigma)
+        if np.isinf(want):
+            assert got > 0.05 or np.isinf(got), case
+        else:
+            found += 1
+            np.testing.assert_allclose(got, want, rtol=1e-9, err_msg=str(case))
+    assert found > 40
+
+
+def test_touching_pair_under_gravity_difference_meets_again_after_receding_and_now_if_approaching():
+    from jaxgran.ed._roots import pair_closes_accel
+
+    # B touching A from above, moving up at u, falling at g relative to A: back at 2 u / g
+    u = 0.01
+    np.testing.assert_allclose(pair_closes_accel(0.0, D, 0.0, u, 0.0, -G, D), 2 * u / G, rtol=1e-12)
+    assert pair_closes_accel(0.0, D, 0.0, -u, 0.0, -G, D) == 0.0
+
+
 # ---------------------------------------------------------------------------------------------
 # single collisions and closed forms
 

@@ -96,7 +96,7 @@ def _streak(i, t, tlast, streak, min_dt):
     return streak[i]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _hold(P, rest, p, dissipative, gx, gy, tc, wall_pos, mu_w, beta0_w, q, rec_wall, wall_imp, b):
     """After a collision of particle p resting on a wall: keep it there, or release it."""
     w = rest[p] & 3

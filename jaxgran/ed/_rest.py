@@ -15,6 +15,9 @@ du_t/dt = g_t + f (1 + 1/q), d(v.t)/dt = g_t + f, d omega/dt = -f / (q r):
 
 On a level floor a sliding disk launched at v0 without spin decelerates at
 mu g and rolls from t = v0 / ((1 + 1/q) mu g) at v0 / (1 + q).
+
+These run on the rare events that touch a resting particle, so they are not
+inlined (each inlined copy lengthens numba's compile of the event loop).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from numba import njit
 from ._predict import AW, AX, AY, FREE, NX, NY, R, VX, VY, W, X, Y
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def fly(P, rest, i, gx, gy):
     """Particle i leaves any resting contact: it falls freely."""
     rest[i] = FREE
@@ -41,7 +44,7 @@ def normal_speed(P, i, w):
     return P[i, VX] * NX[w] + P[i, VY] * NY[w]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def land(P, i, w, pos):
     """Put particle i onto wall w at position ``pos``: no normal velocity, touching (exactly)."""
     if w == 0:
@@ -58,7 +61,7 @@ def land(P, i, w, pos):
         P[i, Y] = pos - P[i, R]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def slide(P, rest, i, w, gx, gy, mu, beta0, q, roll):
     """Set the accelerations of particle i resting on wall w (stored velocity and spin) and rest[i].
 
