@@ -171,8 +171,8 @@ def run(P, rest, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, l
     collision in which a partner collided less than ``tc`` before is elastic
     (eps -> 1), less than ``tc_smooth`` before also smooth (beta0 -> -1).
     Resting contacts: see the module docstring; wall_imp includes their
-    forces m (g - a) on the walls.  Bin k is [t_out[k], t_out[k+1]); the state at t_out[k] is the one just
-    before events at exactly t_out[k].  Returns a status code; on failure
+    forces m (g - a) on the walls.  Bin k is [t_out[k], t_out[k+1]); the
+    state at t_out[k] is the one just before events at exactly t_out[k].  Returns a status code; on failure
     ``fail`` = (particle, partner code) and fstat[T_FAIL] the time.
     """
     n = P.shape[0]
