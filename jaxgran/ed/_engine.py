@@ -89,6 +89,20 @@ def _streak(i, t, tlast, streak, min_dt):
 
 
 @njit(cache=True, error_model="numpy")
+def _log(clog_i, clog_f, k, b, i, j, nx, ny, pn, pt):
+    """Write collision row k, doubling the logs when full; returns the logs."""
+    if k >= clog_i.shape[0]:
+        grown_i = np.empty((2 * clog_i.shape[0] + 16, 3), dtype=np.int64)
+        grown_f = np.empty((2 * clog_i.shape[0] + 16, 4))
+        grown_i[:k] = clog_i[:k]
+        grown_f[:k] = clog_f[:k]
+        clog_i, clog_f = grown_i, grown_f
+    clog_i[k, 0], clog_i[k, 1], clog_i[k, 2] = b, i, j
+    clog_f[k, 0], clog_f[k, 1], clog_f[k, 2], clog_f[k, 3] = nx, ny, pn, pt
+    return clog_i, clog_f
+
+
+@njit(cache=True, error_model="numpy")
 def start(P, t, size, gx, gy, wall_pos, has_wall, count, lastp, fstat):
     """A fresh engine at time t: the cell list and every particle's first event.
 
@@ -110,7 +124,8 @@ def start(P, t, size, gx, gy, wall_pos, has_wall, count, lastp, fstat):
 def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, tlast, streak, loop,
         gx, gy, wall_pos, has_wall, q, law, tc, tc_smooth, min_dt, max_streak, t_out, size,
         rec_states, rec_impacts, rec_impulse, rec_wall,
-        out_x, out_v, out_w, impacts, impulse, wall_imp, max_events, istat, fstat, fail):
+        out_x, out_v, out_w, impacts, impulse, wall_imp, max_events, istat, fstat, fail,
+        rec_contacts, clog_i, clog_f):
     """Run events from t_out[0] to t_out[-1], recording at t_out[1:].
 
     The engine's state is updated in place, so that a later call continues
@@ -127,6 +142,11 @@ def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, 
     Bin k is [t_out[k], t_out[k+1]); the state at t_out[k] is the one just
     before events at exactly t_out[k].  Returns a status code; on failure
     ``fail`` = (particle, partner code) and fstat[T_FAIL] the time.
+
+    rec_contacts: log every collision with an impulse as a row of
+    ``clog_i`` (bin, i, partner: j >= 0 or the wall code -1..-4) and
+    ``clog_f`` (n_x, n_y from the partner into i, P_n, P_t on i); the logs
+    grow as needed.  Returns (status, clog_i, clog_f, rows used).
     """
     n = P.shape[0]
     K = t_out.shape[0] - 1
@@ -144,6 +164,7 @@ def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, 
     same = np.int64(loop[0])
     t_prev = loop[1]
     kout = 1
+    nlog = 0
     while True:
         i = ti[1]
         t = tt[1]
@@ -158,18 +179,18 @@ def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, 
             kout += 1
         if kout > K:
             loop[0], loop[1] = same, t_prev
-            return OK
+            return OK, clog_i, clog_f, nlog
         b = kout - 1
 
         istat[N_EVENTS] += 1
         if istat[N_EVENTS] > max_events:
             fail[0], fail[1], fstat[T_FAIL] = i, ev_p[i], t
-            return EVENT_LIMIT
+            return EVENT_LIMIT, clog_i, clog_f, nlog
         if t == t_prev:
             same += 1
             if same > max_same:
                 fail[0], fail[1], fstat[T_FAIL] = i, ev_p[i], t
-                return STALLED
+                return STALLED, clog_i, clog_f, nlog
         else:
             same = 0
             t_prev = t
@@ -198,7 +219,7 @@ def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, 
             if (_streak(i, t, tlast, streak, min_dt) >= max_streak
                     or _streak(j, t, tlast, streak, min_dt) >= max_streak):
                 fail[0], fail[1], fstat[T_FAIL] = i, j, t
-                return COLLAPSE
+                return COLLAPSE, clog_i, clog_f, nlog
             count[i] += 1
             count[j] += 1
             lastp[i] = j
@@ -209,6 +230,9 @@ def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, 
             if rec_impulse:
                 impulse[b, i] += pn
                 impulse[b, j] += pn
+            if rec_contacts and (pn != 0.0 or pt != 0.0):
+                clog_i, clog_f = _log(clog_i, clog_f, nlog, b, i, j, dx / dist, dy / dist, pn, pt)
+                nlog += 1
             predict(i, t, True, P, count, lastp, cx, cy, head, nxt, mask, shift, size, gx, gy,
                     wall_pos, has_wall, ev_t, ev_p, ev_c, tt, ti, fstat)
             predict(j, t, True, P, count, lastp, cx, cy, head, nxt, mask, shift, size, gx, gy,
@@ -224,13 +248,16 @@ def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, 
             istat[N_WALL] += 1
             if _streak(i, t, tlast, streak, min_dt) >= max_streak:
                 fail[0], fail[1], fstat[T_FAIL] = i, code, t
-                return COLLAPSE
+                return COLLAPSE, clog_i, clog_f, nlog
             count[i] += 1
             lastp[i] = code
             if rec_impacts:
                 impacts[b, i] += 1
             if rec_impulse:
                 impulse[b, i] += pn
+            if rec_contacts and (pn != 0.0 or pt != 0.0):
+                clog_i, clog_f = _log(clog_i, clog_f, nlog, b, i, code, nx, ny, pn, pt)
+                nlog += 1
             if rec_wall:
                 # the particle pushes the wall with minus the impulse pn n + pt t it receives
                 wall_imp[b, w, 0] -= pn * nx - pt * ny
@@ -254,4 +281,4 @@ def run(P, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, lastp, 
             predict(i, t, True, P, count, lastp, cx, cy, head, nxt, mask, shift, size, gx, gy,
                     wall_pos, has_wall, ev_t, ev_p, ev_c, tt, ti, fstat)
         else:  # pragma: no cover - an event 'none' has t = inf and ends the run above
-            return OK
+            return OK, clog_i, clog_f, nlog

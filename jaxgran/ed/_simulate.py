@@ -14,7 +14,7 @@ from ._state import EDState
 
 __all__ = ["simulate", "InelasticCollapseError", "EventLimitError", "RECORDS"]
 
-RECORDS = ("states", "impacts", "impulse", "wall_impulse")
+RECORDS = ("states", "impacts", "impulse", "wall_impulse", "contacts")
 MAX_STREAK = 100  # consecutive collisions of one particle < min_dt apart that mean collapse
 
 
@@ -49,7 +49,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              beads at 0.05-0.1 m/s and the CD solver's default step;
              ``tc_smooth`` defaults to tc / 100 and must lie in [0, tc].
              ``tc = 0`` switches the model off.
-    record:  names among "states", "impacts", "impulse", "wall_impulse".
+    record:  names among "states", "impacts", "impulse", "wall_impulse", "contacts".
     every:   output and bin interval, s; (t_end - t) / every must be an integer.
              None: one interval, the whole run (states at t and t_end), as in
              ``jaxgran.simulate``.
@@ -81,6 +81,13 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
       impulse (K, N): per-particle sum of |dP_n| per bin, kg m/s;
       wall_impulse (K, 4, 2): impulse exerted by the particles on the walls
           left, right, bottom, top (zero where absent) per bin, kg m/s;
+      contacts: the collisions of each bin, summed per pair and per
+          particle-wall contact (``contacts_from_log``): contact_frame (M,)
+          int32, the frame k = bin + 1 that ends the bin; contact_i (M,) int32;
+          contact_j (M,) int32, the partner (i < j) or a wall, -1 left, -2
+          right, -3 bottom, -4 top; contact_n (M, 2), the unit normal from j
+          into i; contact_pn, contact_pt (M,) the normal and tangential
+          (t = (-n_y, n_x)) impulse on i over the bin, kg m/s;
     and always n_collisions (pairs), n_wall_collisions, n_cell_crossings,
     n_stale_events, n_tc_collisions (made elastic by the TC model),
     n_tc_smooth_collisions (of those, also smooth), n_events,
@@ -128,15 +135,17 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     impacts = np.zeros((K, n) if want["impacts"] else (1, 1), dtype=np.int64)
     impulse = np.zeros((K, n) if want["impulse"] else (1, 1))
     wall_imp = np.zeros((K, 4, 2) if want["wall_impulse"] else (1, 4, 2))
+    clog_i = np.zeros((1024 if want["contacts"] else 0, 3), dtype=np.int64)
+    clog_f = np.zeros((clog_i.shape[0], 4))
     istat = np.zeros(7, dtype=np.int64)
     fail = np.zeros(2, dtype=np.int64)
     limit = np.iinfo(np.int64).max if max_events is None else int(max_events)
 
     start = time.perf_counter()
-    status = E.run(*eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
+    status, clog_i, clog_f, n_log = E.run(*eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
                    float(min_dt), MAX_STREAK, t_out, size, want["states"], want["impacts"], want["impulse"],
                    want["wall_impulse"], out_x, out_v, out_w, impacts, impulse, wall_imp, limit,
-                   istat, fstat, fail)
+                   istat, fstat, fail, want["contacts"], clog_i, clog_f)
     wall_time = time.perf_counter() - start
     _raise_on_failure(status, int(fail[0]), int(fail[1]), float(fstat[E.T_FAIL]), tc, min_dt, max_events, t_end)
 
@@ -151,6 +160,8 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     for name, arr in (("impacts", impacts), ("impulse", impulse), ("wall_impulse", wall_imp)):
         if want[name]:
             rec[name] = arr
+    if want["contacts"]:
+        rec.update(contacts_from_log(clog_i[:n_log], clog_f[:n_log]))
     n_coll = int(istat[E.N_PAIR] + istat[E.N_WALL])
     rate = (lambda c: c / wall_time) if wall_time > 0 else (lambda c: math.nan)
     rec.update(
@@ -160,6 +171,40 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
         n_events=int(istat[E.N_EVENTS]), max_overlap=float(fstat[E.MAX_OVERLAP]), wall_time_s=wall_time,
         events_per_second=rate(int(istat[E.N_EVENTS])), collisions_per_second=rate(n_coll))
     return final, rec
+
+
+def contacts_from_log(log_i, log_f) -> dict:
+    """The ``"contacts"`` record from a collision log: rows of ``log_i``
+    (bin, i, partner) and ``log_f`` (n_x, n_y, P_n, P_t), see ``E.run``.
+
+    A pair is stored once with i < j (swapping the two flips the normal and
+    keeps P_n, P_t).  The collisions of one contact in one bin are summed as
+    impulse vectors P = sum(P_n n + P_t t); the stored normal is the P_n-weighted
+    mean normal (normalised), and P_n, P_t are P's components along it, so that
+    P = pn n + pt t holds exactly for every row.  Rows are sorted by frame, i, j.
+    """
+    b = log_i[:, 0].astype(np.int64)
+    i, j = log_i[:, 1].astype(np.int64), log_i[:, 2].astype(np.int64)
+    n, pn, pt = log_f[:, 0:2].copy(), log_f[:, 2], log_f[:, 3]
+    swap = (j >= 0) & (j < i)
+    i, j = np.where(swap, j, i), np.where(swap, i, j)
+    n[swap] *= -1.0
+    tang = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    vec = pn[:, None] * n + pt[:, None] * tang
+    keys = np.stack([b, i, j], axis=1)
+    uniq, inv = (np.unique(keys, axis=0, return_inverse=True) if len(keys)
+                 else (np.zeros((0, 3), np.int64), np.zeros(0, np.int64)))
+    inv = inv.reshape(-1)
+    m = uniq.shape[0]
+    p_sum, n_sum = np.zeros((m, 2)), np.zeros((m, 2))
+    np.add.at(p_sum, inv, vec)
+    np.add.at(n_sum, inv, pn[:, None] * n)
+    norm = np.linalg.norm(n_sum, axis=1, keepdims=True)
+    n_hat = np.divide(n_sum, norm, out=np.zeros_like(n_sum), where=norm > 0)
+    t_hat = np.stack([-n_hat[:, 1], n_hat[:, 0]], axis=1)
+    return {"contact_frame": (uniq[:, 0] + 1).astype(np.int32), "contact_i": uniq[:, 1].astype(np.int32),
+            "contact_j": uniq[:, 2].astype(np.int32), "contact_n": n_hat,
+            "contact_pn": np.sum(p_sum * n_hat, axis=1), "contact_pt": np.sum(p_sum * t_hat, axis=1)}
 
 
 def _scalar_params(params: Params):
