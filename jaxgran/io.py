@@ -1,5 +1,6 @@
 """Saving and loading runs and checkpoints: NumPy ``.npz`` files written
-atomically, no pickle.
+atomically, no pickle.  ``export_vtk`` (ParaView) and ``export_xyz`` (OVITO)
+write a run for the standard viewers (``jaxgran/_export.py``).
 
 A *run file* (``save_run``/``load_run``) holds the final ``State`` (x, v, omega,
 t; the contact cache is not saved -- ``jaxgran.simulate`` rebuilds it), the
@@ -45,7 +46,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["save_run", "load_run", "save_checkpoint", "load_checkpoint", "CONTACT_TYPES",
-           "atomic_savefig", "atomic_write"]
+           "atomic_savefig", "atomic_write", "export_vtk", "export_xyz"]
 
 # What ``State.contacts`` may hold in a checkpoint: type name -> "module:Class",
 # imported only when a file holding it is loaded (a CD checkpoint never imports numba).
@@ -354,3 +355,7 @@ def atomic_savefig(fig, path, **savefig_kw) -> str:
     with atomic_write(path) as f:
         fig.savefig(f, format=fmt, **savefig_kw)
     return path
+
+
+# the viewers' formats (ParaView, OVITO) live in their own module; it uses atomic_write above
+from ._export import export_vtk, export_xyz  # noqa: E402
