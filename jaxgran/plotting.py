@@ -9,6 +9,9 @@ returns the axes (its figure is ``ax.figure``; save it with
 
 ``records`` is the dict returned by ``jaxgran.simulate`` (or ``io.load_run``)
 with ``"states"`` recorded: ``x`` (K+1, N, 2), ``v``, ``omega`` and ``t``.
+
+Movies (``animate``: MP4, GIF, or inline HTML in a notebook) and the force
+network (``force_chains``) live in ``_movie.py`` and ``_chains.py``.
 """
 
 from __future__ import annotations
@@ -18,11 +21,13 @@ from typing import NamedTuple
 import numpy as np
 
 from . import observables
+from ._chains import chain_segments, force_chains
+from ._movie import animate, ffmpeg_path
 from .observables import _need
 
 __all__ = ["new_axes", "plot_snapshots", "plot_energy", "plot_com_height", "energies",
            "snapshot_indices", "snapshot_offsets",
-           "SnapshotLayout"]
+           "SnapshotLayout", "animate", "ffmpeg_path", "force_chains", "chain_segments"]
 
 
 def new_axes(figsize=(6.0, 4.0), ncols: int = 1, **subplot_kw):
