@@ -183,6 +183,9 @@ def _add_paper(sub):
     which.add_argument("--all", action="store_true", help="all seven figures")
     _add_run_options(p, engine=True)
     p.add_argument("--seed", metavar="S", type=int, default=0, help="seed of the initial velocities")
+    p.add_argument("--animate", action="store_true",
+                   help="also write the run as a movie, DIR/run-<preset>-<engine>.mp4 (with ffmpeg) or .gif, "
+                        "coloured by collisions per ms")
     p.set_defaults(func=_run_paper)
     return p
 
@@ -230,6 +233,10 @@ def _run_paper(args, parser):
     meta["command"] = "paper"
     paths = [io.save_run(os.path.join(args.out, f"run-{args.preset}-{args.engine}.npz"), final, rec, meta)]
     paths += paper.write_figures(rec, scene, args.preset, args.engine, args.out, numbers, meta)
+    if args.animate:
+        from .plotting import animate
+        paths.append(animate(scene, rec, os.path.join(args.out, f"run-{args.preset}-{args.engine}"),
+                             color_by="impacts"))
     print("\n".join(paths))
     if not args.quiet:
         print(f"paper: preset ({args.preset}), {args.engine.upper()}, {args.n} spheres, 0-{args.t_end:g} s "
