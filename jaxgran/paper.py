@@ -24,7 +24,7 @@ from . import figures, io
 from . import observables as ob
 from . import scenes
 
-__all__ = ["run", "write_figures", "figure_times", "paper_particles", "crosscheck", "compare",
+__all__ = ["run", "make_figure", "write_figures", "figure_times", "paper_particles", "crosscheck", "compare",
            "PAPER_T_END", "ENGINES", "FIGURE_TIMES"]
 
 PAPER_T_END = 0.1
@@ -120,18 +120,25 @@ def _figure_args(number, records, scene, preset, t_end, every):
     return (records, scene), dict(particles=tracked)
 
 
+def make_figure(number: int, records, scene, preset: str, engine: str):
+    """Figure ``number`` (1-7) of a run at the paper's times (``figure_times``):
+    ``(matplotlib Figure, dict of the data behind it)``."""
+    t_end = float(records["t"][-1])
+    every = float(records["t"][1] - records["t"][0]) if len(records["t"]) > 1 else t_end
+    args, kw = _figure_args(number, records, scene, preset, t_end, every)
+    fig, data = figures.FIGURES[number](*args, **kw)
+    fig.suptitle(f"Fig. {number}, preset ({preset}), {engine.upper()}", fontsize=9)
+    return fig, data
+
+
 def write_figures(records, scene, preset: str, engine: str, out: str, numbers=tuple(figures.FIGURES),
                   meta: dict | None = None, dpi: int = 110) -> list:
     """Write figures ``numbers`` of a run as ``out/figure<k>-<preset>-<engine>.png``
     (``dpi`` dots per inch) with the data behind each in ``.npz`` beside it (no
     pickle); returns the paths."""
     paths = []
-    t_end = float(records["t"][-1])
-    every = float(records["t"][1] - records["t"][0]) if len(records["t"]) > 1 else t_end
     for k in numbers:
-        args, kw = _figure_args(k, records, scene, preset, t_end, every)
-        fig, data = figures.FIGURES[k](*args, **kw)
-        fig.suptitle(f"Fig. {k}, preset ({preset}), {engine.upper()}", fontsize=9)
+        fig, data = make_figure(k, records, scene, preset, engine)
         stem = os.path.join(out, f"figure{k}-{preset}-{engine}")
         paths.append(io.atomic_savefig(fig, stem + ".png", dpi=dpi))
         with io.atomic_write(stem + ".npz") as f:

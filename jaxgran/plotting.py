@@ -27,7 +27,7 @@ from .observables import _need
 
 __all__ = ["new_axes", "plot_snapshots", "plot_energy", "plot_com_height", "energies",
            "snapshot_indices", "snapshot_offsets",
-           "SnapshotLayout", "animate", "ffmpeg_path", "force_chains", "chain_segments"]
+           "SnapshotLayout", "animate", "ffmpeg_path", "force_chains", "chain_segments", "show", "in_notebook"]
 
 
 def new_axes(figsize=(6.0, 4.0), ncols: int = 1, **subplot_kw):
@@ -37,6 +37,42 @@ def new_axes(figsize=(6.0, 4.0), ncols: int = 1, **subplot_kw):
     fig = Figure(figsize=figsize, layout="constrained")
     axes = fig.subplots(1, ncols, subplot_kw=subplot_kw or None)
     return axes
+
+
+def in_notebook() -> bool:
+    """True inside a Jupyter kernel (where figures can be shown inline)."""
+    import sys
+
+    ipython = sys.modules.get("IPython")
+    shell = ipython.get_ipython() if ipython is not None else None
+    return shell is not None and type(shell).__name__ == "ZMQInteractiveShell"
+
+
+def show(fig_or_ax, name: str, out: str | None = None, dpi: int = 100):
+    """Show a figure inline in a notebook, or write it to a file outside one.
+
+    In a Jupyter kernel the figure is displayed; it is also written when
+    ``out`` or ``$JAXGRAN_OUT`` names a directory.  Elsewhere (a script, the
+    tests) it is written to ``out``, else ``$JAXGRAN_OUT``, else the current
+    directory, as ``<name>.png`` (atomically).  Returns the path written or None.
+    """
+    import os
+
+    from .io import atomic_savefig
+
+    if isinstance(fig_or_ax, np.ndarray):   # the axes of new_axes(ncols=...)
+        fig_or_ax = fig_or_ax.flat[0]
+    fig = getattr(fig_or_ax, "figure", fig_or_ax)
+    if not isinstance(name, str) or not name or os.sep in name:
+        raise ValueError(f"name must be a file name stem without a directory, got {name!r}")
+    notebook = in_notebook()
+    if notebook:
+        from IPython.display import display
+        display(fig)
+    out = out or os.environ.get("JAXGRAN_OUT") or (None if notebook else ".")
+    if out is None:
+        return None
+    return atomic_savefig(fig, os.path.join(out, name + ".png"), dpi=dpi)
 
 
 def snapshot_indices(records, times) -> list[int]:

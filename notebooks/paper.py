@@ -1,7 +1,7 @@
 # ---
 # jupyter:
 #   jupytext:
-#     formats: py:percent
+#     formats: ipynb,py:percent
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -12,78 +12,109 @@
 # ---
 
 # %% [markdown]
-# # The paper's experiment: dynamic arches, stick-slip, spins
+# # The paper's study: dynamic arches, stick-slip, spins (Figs. 1-7, both presets)
 #
 # Luding, Duran, Clement and Rajchenbach (1996) drop a relaxed pile of 1562 glass
-# spheres in a channel 20.2 d wide by removing its bottom.  This notebook
+# spheres (d = 1 mm) in a channel 20.2 d wide by removing its bottom, with two
+# parameter sets: (a) strong wall friction (eps = 0.96, eps_w = 0.92, mu = 0.5,
+# mu_w = 1.0) and (b) weak wall friction (eps = eps_w = 0.9, mu = mu_w = 0.5).  This
+# notebook runs both with the event-driven engine, measures the paper's observables and
+# draws its Figures 1-7 (`jaxgran.figures`), then says what agrees with the paper.
 #
-# 1. loads the paper's relaxed pile (`scenes.falling_pile`; the default seed ships with
-#    jaxgran) and runs it with the event-driven engine (seconds),
-# 2. measures the paper's observables: collisions per ms, the pressure profile, the
-#    sticking of particle #371 at the wall, the spin alternation, cracks,
-# 3. draws the paper's Figures 1, 2 and 6 (`jaxgran.figures`),
-# 4. runs contact dynamics on the same pile and compares the two engines.
-#
-# Runs as a script; figures go to `$JAXGRAN_OUT` (default: a temporary directory).
-# `JAXGRAN_SMOKE=1` makes it tiny (120 spheres, 20 ms), which is how the tests run it.
+# **Wall time**, full mode (`JAXGRAN_SMOKE` unset: 1562 spheres to 0.1 s, both presets):
+# 60 s measured on the shared two-core development machine (ED runs and figures);
+# smoke mode (`JAXGRAN_SMOKE=1`, the tests): 120 spheres to 12 ms, about 10 s.  Figures
+# show inline in a notebook; run as a script they are written to `$JAXGRAN_OUT` (default:
+# the current directory).  The same figures from the command line:
+# `jaxgran paper --all --preset b --engine ed --out figs --animate`.
 
 # %%
 import os
-import tempfile
 
 import numpy as np
 
-from jaxgran import figures, io, paper, scenes
 from jaxgran import observables as ob
+from jaxgran import paper, plotting, scenes
 
-SMOKE = os.environ.get("JAXGRAN_SMOKE") == "1"
-OUT = os.environ.get("JAXGRAN_OUT") or tempfile.mkdtemp(prefix="jaxgran-paper-")
+SMOKE = os.environ.get("JAXGRAN_SMOKE", "") not in ("", "0")
 N = 120 if SMOKE else scenes.PAPER_N
-T_END = 0.02 if SMOKE else paper.PAPER_T_END
+T_END = 0.012 if SMOKE else paper.PAPER_T_END
 
 # %% [markdown]
-# ## 1. The event-driven run of preset (b)
-# `paper.run` builds the relaxed pile (bottom removed at t = 0) and records states,
-# collisions, impulses and wall impulses every millisecond.
+# ## 1. The event-driven runs
+# `paper.run` builds the relaxed pile (shipped with jaxgran for the paper's 1562 spheres
+# and seed 0; other sizes are relaxed once and cached), removes the bottom at t = 0 and
+# records states, collisions, impulses and wall impulses every millisecond.
 
 # %%
-scene, params, final, rec, meta = paper.run("b", "ed", n=N, t_end=T_END)
-print(f"{meta['n_collisions']} collisions in {meta['wall_seconds']:.1f} s")
+runs = {}
+for preset in ("a", "b"):
+    scene, params, final, rec, meta = paper.run(preset, "ed", n=N, t_end=T_END)
+    runs[preset] = (scene, rec)
+    print(f"({preset}) {params}: {meta['n_collisions']} collisions in {meta['wall_seconds']:.1f} s")
 
 # %% [markdown]
-# ## 2. Observables
-# The mean collision rate rises when the dynamic arch forms; the pressure profile
-# pp(z) jumps by orders of magnitude; #371 may stick at the right wall.
+# ## 2. The paper's observables
+# The collision rate N_c per particle per ms rises when a dynamic arch forms, the
+# centre of mass lags behind free fall because the walls brake the pile, the tracked
+# sphere #371 at the right wall may stick (V_z = omega r), touching spinning neighbours
+# tend to spin in opposite senses, and the pile may crack.
 
 # %%
-nc = ob.collision_rate(rec).mean(axis=1)
-print("mean N_c per ms, every 5 ms:", np.round(nc[4::5], 2))
-com = ob.centre_of_mass(rec, scene)
-print(f"centre of mass falls {1e3 * (com['z'][0] - com['z'][-1]):.2f} mm; v = {com['v_z'][-1]:.3f} m/s "
-      f"(free fall {-9.81 * T_END:.3f})")
-tracked = paper.paper_particles(N)
-print("sticking episodes of #%d (s):" % tracked[0], ob.stick_episodes(rec, scene, tracked[0] - 1))
-frac, pairs = ob.spin_alternation(rec, scene, T_END)
-print(f"opposite spins among {pairs} touching pairs: {frac:.2f} (uncorrelated: 0.5)")
-print("first crack:", ob.first_crack(rec, scene))
+for preset, (scene, rec) in runs.items():
+    nc = ob.collision_rate(rec).mean(axis=1)
+    com = ob.centre_of_mass(rec, scene)
+    tracked = paper.paper_particles(N)
+    frac, pairs = ob.spin_alternation(rec, scene, T_END)
+    print(f"--- preset ({preset})")
+    print(f"  peak mean N_c {nc.max():.2f} per ms at {1e3 * rec['t'][1 + int(np.argmax(nc))]:.0f} ms")
+    print(f"  centre of mass: v = {com['v_z'][-1]:.3f} m/s at {T_END:g} s (free fall {-9.81 * T_END:.3f})")
+    print(f"  sticking episodes of #{tracked[0]}: {len(ob.stick_episodes(rec, scene, tracked[0] - 1))}")
+    print(f"  opposite spins among {pairs} touching pairs: {frac:.2f} (uncorrelated: 0.5)")
+    print(f"  first crack: {ob.first_crack(rec, scene)}")
 
 # %% [markdown]
-# ## 3. Figures
+# ## 3. Figures 1-7
+# Fig. 1 snapshots coloured by collisions per ms; 2 V_z and omega r of #371 with -g t;
+# 3 omega of #371, #390, #409, #428; 4 their collisions per ms; 5 K(z) at several
+# times; 6 the pressure pp(z); 7 the spin map and the velocity-change lines.  A short
+# run (smoke mode) shows times spread over the run instead of the paper's.
 
 # %%
-paths = paper.write_figures(rec, scene, "b", "ed", OUT, numbers=(1, 2, 6), meta=meta)
-print("\n".join(p for p in paths if p.endswith(".png")))
-fig, data = figures.figure5(rec, scene, times=paper.figure_times(5, "b", T_END, 1e-3))
-io.atomic_savefig(fig, os.path.join(OUT, "K_profiles.png"))
+for preset, (scene, rec) in runs.items():
+    for k in range(1, 8):
+        fig, data = paper.make_figure(k, rec, scene, preset, "ed")
+        plotting.show(fig, f"figure{k}-{preset}-ed")
 
 # %% [markdown]
-# ## 4. The same pile by contact dynamics
-# (about three minutes for the paper's pile on two CPU cores; seconds in smoke mode)
+# ## 4. A movie of preset (b)
+# Coloured by collisions per ms: the dynamic arch is the bright band.  `animate` returns
+# an inline HTML animation in a notebook (`path=None`) and writes an MP4 (with ffmpeg)
+# or a GIF otherwise.
 
 # %%
-t_cd = 0.004 if SMOKE else T_END
-scene_cd, _, _, rec_cd, meta_cd = paper.run("b", "cd", n=N, t_end=t_cd)
-_, _, _, rec_ed, _ = paper.run("b", "ed", n=N, t_end=t_cd)
-table = paper.compare(rec_cd, rec_ed, scene_cd, times=(t_cd / 2,))
-for key in ("com_z_max_diff", "fall_cd", "fall_ed", "transfer_cd", "transfer_ed"):
-    print(f"{key:16s} {table[key]:.4g}")
+scene, rec = runs["b"]
+frames = np.arange(0, len(rec["t"]), 1 if SMOKE else 2)
+if plotting.in_notebook():
+    from IPython.display import display
+    display(plotting.animate(scene, rec, None, color_by="impacts", frames=frames))
+else:
+    print("movie:", plotting.animate(scene, rec, os.path.join(os.environ.get("JAXGRAN_OUT", "."), "pile-b-ed"),
+                                     color_by="impacts", frames=frames))
+
+# %% [markdown]
+# ## 5. What agrees with the paper
+# From the README's findings (ED seeds 0-7 of both presets, CD seed 0, full pile to
+# 0.1 s; `python benchmarks/paper_findings.py` regenerates them):
+#
+# * **(a) homogeneous deceleration by strong wall friction: yes.**  N_c rises from about
+#   15 ms and stays high; the pile ends at -0.78 to -0.81 m/s against -0.98 m/s in free fall.
+# * **(a) #371 sticks and slips several times: yes** (3-9 episodes per run).
+# * **(a) many cracks: partly**: an opening spanning the channel appears, but late and low.
+# * **(b) a dynamic arch after a fast fall: yes, mostly later** (the N_c peak at 60-99 ms in
+#   ED, 59 ms in CD, the paper's 56-68 ms); its pressure peak is stronger than the paper's.
+# * **(b) one dominant crack below the arch, and #371 sticking at 0.055 s: no.**
+# * **Alternating spins along lines of strong pressure: yes** (57-63 % of touching
+#   spinning pairs have opposite spins; uncorrelated: 50 %).
+#
+# The smoke run above is too short and too small for these numbers; run it in full mode.

@@ -1,7 +1,7 @@
 # ---
 # jupyter:
 #   jupytext:
-#     formats: py:percent
+#     formats: ipynb,py:percent
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -21,11 +21,14 @@
 # 1. build the scene with `jaxgran.scenes.falling_pile`,
 # 2. run it with `jaxgran.simulate` and plot snapshots and the centre-of-mass height,
 # 3. sweep four (mu, eps) pairs at once with `jax.vmap` over `jaxgran.rollout`,
-# 4. differentiate the mean height after 200 steps with respect to the friction mu.
+# 4. differentiate the mean height after 200 steps with respect to the friction mu,
+# 5. write the run for ParaView and OVITO, make a movie, and compute standard profiles.
 #
-# It runs as a plain script (`python notebooks/quickstart.py`); figures are written to
-# `$JAXGRAN_OUT` (default: a new temporary directory), never shown.  `JAXGRAN_SMOKE=1`
-# makes it tiny (40 spheres, few steps), which is how the test suite runs it.
+# **Wall time**, full mode (390 spheres, 20 ms, 200-step sweep and gradient): WALLTIME.
+# `JAXGRAN_SMOKE=1` makes it tiny (40 spheres, few steps), which is how the test suite
+# runs it (about a minute, nearly all of it compiling).  Figures show inline in a
+# notebook; run as a plain script (`python notebooks/quickstart.py`) they are written to
+# `$JAXGRAN_OUT` (default: a new temporary directory).
 
 # %%
 import os
@@ -36,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxgran
-from jaxgran import io, plotting, scenes
+from jaxgran import analysis, io, plotting, scenes
 
 SMOKE = os.environ.get("JAXGRAN_SMOKE", "") not in ("", "0")
 OUT = os.environ.get("JAXGRAN_OUT") or tempfile.mkdtemp(prefix="jaxgran-quickstart-")
@@ -66,14 +69,14 @@ print(f"{scene.n} spheres, walls {scene.walls.present()}, params {params}")
 # %%
 T_END = 0.002 if SMOKE else 0.02
 final, rec = jaxgran.simulate(scene, params, state, solver, T_END,
-                              record=("states", "impacts"), every=1e-3)
+                              record=("states", "impacts"), every=1e-3, progress=not SMOKE)
 print(f"t = {float(final.t):.4f} s, max overlap {rec['info']['max_overlap']:.2e} m, "
       f"regrowths {rec['info']['regrowths']}")
 
 axes = plotting.new_axes(figsize=(10, 5), ncols=2)
 plotting.plot_snapshots(rec, scene, np.linspace(0, T_END, 3), ax=axes[0], color_by="impacts")
 plotting.plot_com_height(rec, scene, ax=axes[1])
-print("figure:", io.atomic_savefig(axes[0].figure, os.path.join(OUT, "quickstart_run.png"), dpi=100))
+plotting.show(axes, "quickstart_run", OUT)
 
 # %% [markdown]
 # ## 3. A batched parameter sweep with `jax.vmap`
@@ -144,4 +147,36 @@ ax.plot(np.asarray(mus[2:]), dh[2:], "s-", label="eps = 0.95")
 ax.set_xlabel("mu = mu_wall")
 ax.set_ylabel(f"mean height after {N_STEPS} steps\nminus the first pair's (nm)")
 ax.legend()
-print("figure:", io.atomic_savefig(ax.figure, os.path.join(OUT, "quickstart_sweep.png"), dpi=100))
+plotting.show(ax, "quickstart_sweep", OUT)
+
+# %% [markdown]
+# ## 5. Outputs: ParaView, OVITO, a movie, standard profiles
+#
+# `io.export_vtk` writes a VTP file per frame and a PVD index (open `run.pvd` in
+# ParaView; glyph the points by `radius` with scale factor 2 for spheres of the right
+# size); `io.export_xyz` writes extended XYZ for OVITO; `plotting.animate` makes a movie
+# (inline in a notebook).  `jaxgran.analysis` has packing fraction, velocity and
+# granular-temperature profiles along the channel, coordination numbers and stress
+# tensors (these two from the contact record of `jaxgran.ed.simulate(...,
+# record=(..., "contacts"))`).
+
+# %%
+vtk = io.export_vtk(os.path.join(OUT, "paraview", "run"), scene, rec)
+xyz = io.export_xyz(os.path.join(OUT, "run.xyz"), scene, rec)
+print(f"ParaView: {vtk[0]} ({len(vtk) - 1} frames); OVITO: {xyz}")
+movie = plotting.animate(scene, rec, None if plotting.in_notebook() else os.path.join(OUT, "quickstart"),
+                         color_by="speed")
+movie
+
+# %%
+k = len(rec["t"]) - 1
+phi = analysis.packing_fraction(rec, scene, k, width=2e-3)
+temp = analysis.granular_temperature(rec, scene, k, width=2e-3)
+u = analysis.velocity_profile(rec, scene, k, width=2e-3)
+axes = plotting.new_axes(figsize=(10, 3.5), ncols=3)
+for ax, val, label in ((axes[0], phi["phi"], "packing fraction"), (axes[1], u["u"][:, 1], "mean v_y (m/s)"),
+                       (axes[2], temp["T"], "granular temperature (m$^2$/s$^2$)")):
+    ax.plot(val, phi["centres"] * 1e3, "o-")
+    ax.set_xlabel(label)
+axes[0].set_ylabel("height (mm)")
+plotting.show(axes, "quickstart_profiles", OUT)
