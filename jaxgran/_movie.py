@@ -74,6 +74,9 @@ def _atomic_path(path):
     fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + ".",
                                suffix=os.path.splitext(path)[1])
     os.close(fd)
+    from .io import _umask
+
+    os.chmod(tmp, 0o666 & ~_umask())   # mkstemp makes 0600; give the movie the usual mode
     try:
         yield tmp
         os.replace(tmp, path)

@@ -22,8 +22,9 @@
 # draws its Figures 1-7 (`jaxgran.figures`), then says what agrees with the paper.
 #
 # **Wall time**, full mode (`JAXGRAN_SMOKE` unset: 1562 spheres to 0.1 s, both presets):
-# 60 s measured on the shared two-core development machine (ED runs and figures);
-# smoke mode (`JAXGRAN_SMOKE=1`, the tests): 120 spheres to 12 ms, about 10 s.  Figures
+# 4.5 min measured as a script on the shared two-core development machine under a load
+# of about 10 (the two ED runs 5 s, the 14 figures about 1.5 min, the 51-frame movie about
+# 3 min); smoke mode (`JAXGRAN_SMOKE=1`, the tests): 120 spheres to 12 ms, 20 s.  Figures
 # show inline in a notebook; run as a script they are written to `$JAXGRAN_OUT` (default:
 # the current directory).  The same figures from the command line:
 # `jaxgran paper --all --preset b --engine ed --out figs --animate`.

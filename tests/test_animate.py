@@ -74,3 +74,26 @@ def test_force_chains_join_pair_centres_and_reach_the_wall_at_the_contact_point(
     np.testing.assert_allclose(seg[0], [x[0], x[1]])
     np.testing.assert_allclose(seg[1], [x[0], x[0] - [0.0, R]])
     np.testing.assert_array_equal(pn, [2e-6, 4e-6])
+
+
+def test_animated_file_has_the_usual_permissions(run, tmp_path):
+    import os
+    scene, rec = run
+    path = plotting.animate(scene, rec, tmp_path / "run.gif")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_show_outside_a_notebook_writes_the_figure_to_the_named_directory(run, tmp_path):
+    scene, rec = run
+    ax = plotting.force_chains(scene, rec, 1)
+    path = plotting.show(ax, "chains", str(tmp_path / "figs"))
+    assert path == str(tmp_path / "figs" / "chains.png")
+    assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_show_rejects_a_name_with_a_directory(run, tmp_path):
+    scene, rec = run
+    with pytest.raises(ValueError, match="name"):
+        plotting.show(plotting.new_axes(), "a/b", str(tmp_path))
