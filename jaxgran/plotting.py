@@ -67,8 +67,13 @@ def show(fig_or_ax, name: str, out: str | None = None, dpi: int = 100):
         raise ValueError(f"name must be a file name stem without a directory, got {name!r}")
     notebook = in_notebook()
     if notebook:
-        from IPython.display import display
-        display(fig)
+        import io as _bytes
+
+        from IPython.display import Image, display
+        # as PNG bytes: a pyplot-free Figure has no inline formatter of its own
+        buf = _bytes.BytesIO()
+        fig.savefig(buf, format="png", dpi=dpi)
+        display(Image(data=buf.getvalue(), format="png"))
     out = out or os.environ.get("JAXGRAN_OUT") or (None if notebook else ".")
     if out is None:
         return None

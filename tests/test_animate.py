@@ -97,3 +97,14 @@ def test_show_rejects_a_name_with_a_directory(run, tmp_path):
     scene, rec = run
     with pytest.raises(ValueError, match="name"):
         plotting.show(plotting.new_axes(), "a/b", str(tmp_path))
+
+
+def test_show_in_a_notebook_displays_the_figure_as_png(run, monkeypatch):
+    display = pytest.importorskip("IPython.display")
+    shown = []
+    monkeypatch.setattr(plotting, "in_notebook", lambda: True)
+    monkeypatch.setattr(display, "display", lambda obj: shown.append(obj))
+    monkeypatch.delenv("JAXGRAN_OUT", raising=False)
+    scene, rec = run
+    assert plotting.show(plotting.force_chains(scene, rec, 1), "chains") is None    # nothing written
+    assert len(shown) == 1 and shown[0].data[:8] == b"\x89PNG\r\n\x1a\n"
