@@ -91,3 +91,34 @@ def test_contacts_are_computed_only_when_asked():
                      omega=np.zeros(2), t=0.0)
     _, rec = ed.simulate(scene, jg.Params(), state, 4e-3, record=("states",), every=1e-3)
     assert not any(k.startswith("contact_") for k in rec)
+
+
+def test_contact_impulses_account_for_every_particles_momentum_change_in_a_falling_pile():
+    # momentum balance per particle and interval: m (v_k - v_{k-1}) = sum of its contact impulses + m g dt
+    from jaxgran import scenes
+
+    scene, params, state = scenes.falling_pile("b", n=40, bottom=False, relaxed=False)
+    _, rec = ed.simulate(scene, params, state, 5e-3, record=("states", "contacts"), every=1e-3)
+    assert len(rec["contact_i"]) > 20
+    m = np.asarray(scene.mass, float)
+    n = rec["contact_n"]
+    p = rec["contact_pn"][:, None] * n + rec["contact_pt"][:, None] * np.stack([-n[:, 1], n[:, 0]], axis=1)
+    for k in range(1, len(rec["t"])):
+        got = np.zeros((40, 2))
+        sel = rec["contact_frame"] == k
+        np.add.at(got, rec["contact_i"][sel], p[sel])
+        pair = sel & (rec["contact_j"] >= 0)
+        np.add.at(got, rec["contact_j"][pair], -p[pair])
+        dt = rec["t"][k] - rec["t"][k - 1]
+        want = m[:, None] * (rec["v"][k] - rec["v"][k - 1] - np.asarray(scene.gravity) * dt)
+        np.testing.assert_allclose(got, want, atol=1e-12 * float(np.abs(p).max()) + 1e-15)
+
+
+def test_contacts_record_round_trips_through_a_run_file(tmp_path):
+    from jaxgran import io
+
+    _, rec = _run([[0.0, 0.0], [1.5 * D, 0.0]], [[0.1, 0.0], [-0.1, 0.0]], t_end=4e-3)
+    _, back, _ = io.load_run(io.save_run(tmp_path / "run.npz", None, rec))
+    for key in ("contact_frame", "contact_i", "contact_j", "contact_n", "contact_pn", "contact_pt"):
+        np.testing.assert_array_equal(back[key], rec[key])
+        assert back[key].dtype == rec[key].dtype
