@@ -24,7 +24,9 @@
 # 4. differentiate the mean height after 200 steps with respect to the friction mu,
 # 5. write the run for ParaView and OVITO, make a movie, and compute standard profiles.
 #
-# **Wall time**, full mode (390 spheres, 20 ms, 200-step sweep and gradient): WALLTIME.
+# **Wall time**, full mode (390 spheres, 20 ms, 200-step sweep and gradient): 6.5 min
+# measured as a script on the shared two-core development machine under a load of about
+# 10, including the one-time relaxation of the 390-sphere pile (cached afterwards).
 # `JAXGRAN_SMOKE=1` makes it tiny (40 spheres, few steps), which is how the test suite
 # runs it (about a minute, nearly all of it compiling).  Figures show inline in a
 # notebook; run as a plain script (`python notebooks/quickstart.py`) they are written to
