@@ -28,11 +28,12 @@
 # form: Newton's cradle and a two-ball stack dropped on the floor.  Then the paper's pile
 # in both engines.
 #
-# **Wall time**, full mode (`JAXGRAN_SMOKE` unset: 1562 spheres, 0.05 s in each engine): not
-# measured; the CD run of the paper's pile takes about three minutes per 0.1 s on two CPU
-# cores, ED seconds.  Smoke mode (`JAXGRAN_SMOKE=1`, the tests): 120 spheres, 4 ms, about a
-# minute, most of it compiling.  Figures show inline in a notebook; run as a script they are
-# written to `$JAXGRAN_OUT` (default: the current directory).
+# **Wall time**, full mode (`JAXGRAN_SMOKE` unset: 1562 spheres, 0.05 s in each engine):
+# 4 min measured as a script on the shared two-core development machine under a load of
+# about 10 (the CD run of the pile 2.5 min, ED 0.3 s).  Smoke mode (`JAXGRAN_SMOKE=1`, the
+# tests): 120 spheres, 4 ms, about a minute, most of it compiling.  Figures show inline
+# in a notebook; run as a script they are written to `$JAXGRAN_OUT` (default: the current
+# directory).
 
 # %%
 import os
@@ -79,13 +80,17 @@ def both(scene, state, params, t_end=4e-3):
 # for e = 1, (-1/3, 2/3, 2/3), which conserves energy too but is not what a cradle does.
 
 # %%
-def cradle(n=3):
-    x = np.array([[k * (D + 1e-9), 0.0] for k in range(n)])
+# Both examples use one scene of three balls and a floor far below (no gravity), so that
+# CD compiles once for both; the stack parks its third ball out of the way, at rest.
+SCENE = jg.Scene(radius=np.full(3, R), mass=np.full(3, MASS), walls=jg.Walls(bottom=0.0), gravity=(0.0, 0.0))
+
+
+def cradle():
+    x = np.array([[k * (D + 1e-9), 10 * D] for k in range(3)])
     x[0, 0] -= 0.2 * D
-    v = np.zeros((n, 2))
+    v = np.zeros((3, 2))
     v[0, 0] = U
-    scene = jg.Scene(radius=np.full(n, R), mass=np.full(n, MASS), walls=jg.Walls(), gravity=(0.0, 0.0))
-    return scene, jg.State(x=x, v=v, omega=np.zeros(n), t=0.0)
+    return SCENE, jg.State(x=x, v=v, omega=np.zeros(3), t=0.0)
 
 
 rows = []
@@ -134,11 +139,9 @@ plotting.show(ax, "cradle")
 
 # %%
 def stack():
-    x = np.array([[0.0, R + 0.05 * D], [0.0, 3 * R + 0.05 * D + 1e-9]])
-    v = np.array([[0.0, -U], [0.0, -U]])
-    scene = jg.Scene(radius=np.full(2, R), mass=np.full(2, MASS), walls=jg.Walls(bottom=0.0),
-                     gravity=(0.0, 0.0))
-    return scene, jg.State(x=x, v=v, omega=np.zeros(2), t=0.0)
+    x = np.array([[0.0, R + 0.05 * D], [0.0, 3 * R + 0.05 * D + 1e-9], [10 * D, 10 * D]])
+    v = np.array([[0.0, -U], [0.0, -U], [0.0, 0.0]])
+    return SCENE, jg.State(x=x, v=v, omega=np.zeros(3), t=0.0)
 
 
 def sequential_stack(e, u=1.0):
@@ -157,10 +160,11 @@ def sequential_stack(e, u=1.0):
 for e in (1.0, 0.9, 0.5):
     v_ed, v_cd = both(*stack(), smooth(e))
     seq = np.array(sequential_stack(e))
-    print(f"e = {e}: ED v/U = {np.round(v_ed[:, 1] / U, 4)} (sequential closed form {np.round(seq, 4)}); "
-          f"CD v/U = {np.round(v_cd[:, 1] / U, 4)} (simultaneous: both {e})")
-    assert np.allclose(v_ed[:, 1] / U, seq, atol=1e-9)
-    assert np.allclose(v_cd[:, 1] / U, e, atol=0.01)
+    v_ed, v_cd = v_ed[:2, 1] / U, v_cd[:2, 1] / U       # A and B; the parked ball stays at rest
+    print(f"e = {e}: ED v/U = {np.round(v_ed, 4)} (sequential closed form {np.round(seq, 4)}); "
+          f"CD v/U = {np.round(v_cd, 4)} (simultaneous: both {e})")
+    assert np.allclose(v_ed, seq, atol=1e-9)
+    assert np.allclose(v_cd, e, atol=0.01)
 
 # %% [markdown]
 # ## 3. The paper's pile in both engines
