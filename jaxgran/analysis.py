@@ -47,8 +47,13 @@ def _need_contacts(records):
     return {k: np.asarray(records[k]) for k in CONTACT_KEYS}
 
 
+def _times(records) -> np.ndarray:
+    """The output times (K+1,), s: ``t`` (record "states"), else the bin edges ``t_bins``."""
+    return _need(records, "t" if "t" in records or "t_bins" not in records else "t_bins").astype(float)
+
+
 def _frame(records, frame, first=0) -> int:
-    n_frames = len(_need(records, "t"))
+    n_frames = len(_times(records))
     if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
         raise TypeError(f"frame must be an int frame index, got {frame!r}")
     if not first <= frame < n_frames:
@@ -65,7 +70,7 @@ def contacts_at(records, frame: int) -> dict:
     k = _frame(records, frame, first=1)
     sel = c["contact_frame"] == k
     out = {key: val[sel] for key, val in c.items()}
-    t = _need(records, "t").astype(float)
+    t = _times(records)
     out["dt"] = float(t[k] - t[k - 1])
     return out
 
@@ -299,7 +304,7 @@ def wall_force_from_contacts(records) -> np.ndarray:
     sum of the wall contacts' impulses on the particles, over the interval
     t[k+1] - t[k] (row k is frame k + 1)."""
     c = _need_contacts(records)
-    t = _need(records, "t").astype(float)
+    t = _times(records)
     K = len(t) - 1
     wall = c["contact_j"] < 0
     n = c["contact_n"][wall].astype(float)

@@ -194,3 +194,11 @@ def test_wall_force_from_contacts_matches_the_wall_impulse_record_of_an_event_dr
     assert np.abs(rec["wall_impulse"]).max() > 0
     np.testing.assert_allclose(analysis.wall_force_from_contacts(rec), observables.wall_force(rec),
                                rtol=1e-9, atol=1e-15)
+
+
+def test_contact_quantities_need_only_the_bin_edges_without_states():
+    rec = records_of([[0.0, R]], contacts=[(0, -3, 0.0, 1.0, 2e-6, 0.0)])
+    for key in ("t", "x", "v", "omega"):
+        del rec[key]
+    np.testing.assert_allclose(analysis.wall_force_from_contacts(rec)[0, 2], [0.0, -2e-6 / 1e-3])
+    assert analysis.contacts_at(rec, 1)["dt"] == pytest.approx(1e-3)

@@ -122,3 +122,24 @@ def test_contacts_record_round_trips_through_a_run_file(tmp_path):
     for key in ("contact_frame", "contact_i", "contact_j", "contact_n", "contact_pn", "contact_pt"):
         np.testing.assert_array_equal(back[key], rec[key])
         assert back[key].dtype == rec[key].dtype
+
+
+def test_a_resumed_run_records_the_contacts_of_the_uninterrupted_run_over_its_frames():
+    # a dense box with a floor; binary-fraction times so that both runs share their output times
+    every = 2.0**-10
+    a = D * 1.01
+    x = np.array([(R + 0.002 * D + (row % 2) * a / 2 + k * a, R + 0.002 * D + row * np.sqrt(3) / 2 * a)
+                  for row in range(4) for k in range(8 - row % 2)])
+    v = np.random.default_rng(7).normal(size=(len(x), 2)) * 0.1
+    scene = jg.Scene(radius=np.full(len(x), R), mass=np.full(len(x), MASS),
+                     walls=jg.Walls(left=0.0, right=7 * a + D + 0.004 * D, bottom=0.0))
+    params, state = jg.Params(eps=0.9, mu=0.5, beta0=0.2), jg.State(x=x, v=v, omega=np.zeros(len(x)), t=0.0)
+    rec_kw = dict(every=every, record=("contacts",))
+    _, whole = ed.simulate(scene, params, state, 8 * every, **rec_kw)
+    first, _ = ed.simulate(scene, params, state, 4 * every, **rec_kw)
+    _, second = ed.simulate(scene, params, first, 8 * every, **rec_kw)
+    late = whole["contact_frame"] > 4
+    assert late.sum() > 20
+    np.testing.assert_array_equal(second["contact_frame"] + 4, whole["contact_frame"][late])
+    for key in ("contact_i", "contact_j", "contact_n", "contact_pn", "contact_pt"):
+        np.testing.assert_array_equal(second[key], whole[key][late])
