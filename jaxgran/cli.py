@@ -185,7 +185,7 @@ def _add_paper(sub):
     p.add_argument("--seed", metavar="S", type=int, default=0, help="seed of the initial velocities")
     p.add_argument("--animate", action="store_true",
                    help="also write the run as a movie, DIR/run-<preset>-<engine>.mp4 (with ffmpeg) or .gif, "
-                        "coloured by collisions per ms")
+                        "coloured by collisions per ms (a few minutes for the paper's pile to 0.1 s)")
     p.set_defaults(func=_run_paper)
     return p
 
