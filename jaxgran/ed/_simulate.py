@@ -191,19 +191,23 @@ def contacts_from_log(log_i, log_f) -> dict:
     n[swap] *= -1.0
     tang = np.stack([-n[:, 1], n[:, 0]], axis=1)
     vec = pn[:, None] * n + pt[:, None] * tang
-    keys = np.stack([b, i, j], axis=1)
-    uniq, inv = (np.unique(keys, axis=0, return_inverse=True) if len(keys)
-                 else (np.zeros((0, 3), np.int64), np.zeros(0, np.int64)))
+    # one int64 key per (bin, i, j), j shifted past the wall codes: a 1-D unique is fast
+    span = int(max(i.max(initial=0), j.max(initial=0))) + 5
+    if (int(b.max(initial=0)) + 1) * span * span < 2**62:
+        uniq, inv = np.unique((b * span + i) * span + (j + 4), return_inverse=True)
+        cols = np.stack([uniq // (span * span), (uniq // span) % span, uniq % span - 4], axis=1)
+    else:  # pragma: no cover - keys beyond int64: the slower row-wise unique
+        cols, inv = np.unique(np.stack([b, i, j], axis=1), axis=0, return_inverse=True)
     inv = inv.reshape(-1)
-    m = uniq.shape[0]
-    p_sum, n_sum = np.zeros((m, 2)), np.zeros((m, 2))
-    np.add.at(p_sum, inv, vec)
-    np.add.at(n_sum, inv, pn[:, None] * n)
+    m = cols.shape[0]
+    sums = lambda w: np.bincount(inv, weights=w, minlength=m)
+    p_sum = np.stack([sums(vec[:, 0]), sums(vec[:, 1])], axis=1)
+    n_sum = np.stack([sums(pn * n[:, 0]), sums(pn * n[:, 1])], axis=1)
     norm = np.linalg.norm(n_sum, axis=1, keepdims=True)
     n_hat = np.divide(n_sum, norm, out=np.zeros_like(n_sum), where=norm > 0)
     t_hat = np.stack([-n_hat[:, 1], n_hat[:, 0]], axis=1)
-    return {"contact_frame": (uniq[:, 0] + 1).astype(np.int32), "contact_i": uniq[:, 1].astype(np.int32),
-            "contact_j": uniq[:, 2].astype(np.int32), "contact_n": n_hat,
+    return {"contact_frame": (cols[:, 0] + 1).astype(np.int32), "contact_i": cols[:, 1].astype(np.int32),
+            "contact_j": cols[:, 2].astype(np.int32), "contact_n": n_hat,
             "contact_pn": np.sum(p_sum * n_hat, axis=1), "contact_pt": np.sum(p_sum * t_hat, axis=1)}
 
 
