@@ -49,3 +49,19 @@ def test_notebook_runs_in_smoke_mode(path, tmp_path):
                        timeout=600)
     assert r.returncode == 0, f"{path.name} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
     assert any(tmp_path.glob("*.png")), f"{path.name} wrote no figure to $JAXGRAN_OUT"
+
+
+@pytest.mark.slow
+def test_paper_notebook_shows_its_figures_and_movie_inline_in_a_kernel(tmp_path, monkeypatch):
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    import nbformat
+
+    monkeypatch.setenv("JAXGRAN_SMOKE", "1")
+    monkeypatch.delenv("JAXGRAN_OUT", raising=False)
+    nb = nbformat.read(NOTEBOOKS[0].with_name("paper.ipynb"), as_version=4)
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    kinds = [k for c in nb.cells for o in c.get("outputs", []) for k in o.get("data", {})]
+    assert kinds.count("image/png") == 14 and "text/html" in kinds
+    assert not list(tmp_path.iterdir())      # in a notebook nothing is written unless $JAXGRAN_OUT is set
