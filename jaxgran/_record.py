@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._run import RECORDABLE
+from ._run import CD_RECORDABLE as RECORDABLE   # the names the CD engine records
 from ._solver import slot_impulse
 from ._walls import WALL_NAMES
 

@@ -13,6 +13,10 @@ engine.  The layout (NumPy arrays; K recording intervals, N particles):
   impulse (K, N)                per-particle sum of |dP_n| per bin, kg m/s
   wall_impulse (K, 4, 2)        impulse of the particles on each wall per bin,
                                 walls in the order of ``WALL_NAMES``, kg m/s
+  contact_frame, contact_i, contact_j (M,) int32, contact_n (M, 2),
+  contact_pn, contact_pt (M,)   the collisions of each bin summed per contact
+                                (record "contacts"; ED only so far: the CD
+                                engine rejects it, see ``CD_LACKS``)
   info (dict)                   run statistics: always ``max_overlap`` (m) and
                                 ``wall_time_s`` (s), then the engine's own
 """
@@ -28,16 +32,24 @@ import numpy as np
 
 from ._walls import WALL_NAMES
 
-__all__ = ["RECORDABLE", "STATE_KEYS", "BIN_KEYS", "RECORD_OF", "INFO_KEYS", "TIME_TOL", "normalise_record",
+__all__ = ["RECORDABLE", "CD_LACKS", "CD_RECORDABLE", "STATE_KEYS", "CONTACT_KEYS", "BIN_KEYS", "RECORD_OF", "INFO_KEYS", "TIME_TOL", "normalise_record",
            "whole", "check_duration", "TimeGrid", "time_grid", "bin_shape", "join_chunks", "assemble",
            "Progress"]
 
-RECORDABLE = ("states", "impacts", "impulse", "wall_impulse")
-"""The names a run's ``record=`` accepts."""
+RECORDABLE = ("states", "impacts", "impulse", "wall_impulse", "contacts")
+"""The names a run's ``record=`` accepts (``jaxgran.ed.RECORDS``); the CD engine lacks ``CD_LACKS``."""
+
+CD_LACKS = ("contacts",)
+"""Names of ``RECORDABLE`` that ``jaxgran.simulate`` (CD) does not record yet: it raises ValueError."""
+
+CD_RECORDABLE = tuple(r for r in RECORDABLE if r not in CD_LACKS)
+"""The names both engines record (``jaxgran.RECORDABLE``, what ``jaxgran.simulate`` accepts)."""
 
 STATE_KEYS = ("t", "x", "v", "omega")
 BIN_KEYS = ("impacts", "impulse", "wall_impulse")
-RECORD_OF = {**{k: "states" for k in STATE_KEYS}, **{k: k for k in BIN_KEYS}}
+CONTACT_KEYS = ("contact_frame", "contact_i", "contact_j", "contact_n", "contact_pn", "contact_pt")
+RECORD_OF = {**{k: "states" for k in STATE_KEYS}, **{k: k for k in BIN_KEYS},
+             **{k: "contacts" for k in CONTACT_KEYS}}
 """The ``record=`` name that writes each records key (``t_bins`` and ``info`` are always written)."""
 
 INFO_KEYS = ("max_overlap", "wall_time_s")
@@ -49,8 +61,9 @@ of one interval of it: a float32 clock drifts by a few ulps over a run, and
 decimal durations (1e-3 s over 1e-5 s) are not exact in binary."""
 
 
-def normalise_record(record) -> tuple:
-    """``record`` as a sorted tuple of unique names from ``RECORDABLE`` (a str is one name)."""
+def normalise_record(record, lacks=(), engine: str = "this engine") -> tuple:
+    """``record`` as a sorted tuple of unique names from ``RECORDABLE`` (a str is one name);
+    ValueError for a name in ``lacks``, the names ``engine`` does not record."""
     if isinstance(record, str):
         record = (record,)
     try:
@@ -60,6 +73,10 @@ def normalise_record(record) -> tuple:
     bad = [r for r in record if r not in RECORDABLE]
     if bad:
         raise ValueError(f"unknown record name(s) {bad}; choose from {sorted(RECORDABLE)}")
+    bad = [r for r in record if r in lacks]
+    if bad:
+        ok = sorted(r for r in RECORDABLE if r not in lacks)
+        raise ValueError(f"{engine} does not record {bad} (jaxgran.ed.simulate does); choose from {ok}")
     return tuple(sorted(set(record)))
 
 
@@ -161,12 +178,13 @@ def join_chunks(chunks, record, state0, n: int):
     return states, bins
 
 
-def assemble(record, edges, info: dict, *, states=None, bins=None) -> dict:
+def assemble(record, edges, info: dict, *, states=None, bins=None, contacts=None) -> dict:
     """The records dict of a run (see the module docstring).
 
     record: the normalised names; edges: (K+1,) bin edges; info: the run's
     statistics (must hold ``INFO_KEYS``); states: (x, v, omega), each (K+1, ...),
-    if "states" was recorded; bins: {name: (K, ...)} of the binned records.
+    if "states" was recorded; bins: {name: (K, ...)} of the binned records;
+    contacts: {key: (M, ...)} of ``CONTACT_KEYS`` if "contacts" was recorded.
     """
     edges = np.asarray(edges, np.float64)
     out = {"t_bins": edges}
@@ -181,6 +199,14 @@ def assemble(record, edges, info: dict, *, states=None, bins=None) -> dict:
             if np.shape(bins[key])[0] != edges.shape[0] - 1:
                 raise ValueError(f"{key} has {np.shape(bins[key])[0]} bins for {edges.shape[0] - 1} intervals")
             out[key] = bins[key]
+    if "contacts" in record:
+        lack = [k for k in CONTACT_KEYS if k not in contacts]
+        if lack:
+            raise ValueError(f"the contacts record lacks {lack}")
+        m = {np.shape(contacts[k])[0] for k in CONTACT_KEYS}
+        if len(m) != 1:
+            raise ValueError(f"the contacts record's arrays differ in length: {sorted(m)}")
+        out.update((k, contacts[k]) for k in CONTACT_KEYS)
     missing = [k for k in INFO_KEYS if k not in info]
     if missing:
         raise ValueError(f"info lacks {missing}: every engine reports {list(INFO_KEYS)}")

@@ -18,12 +18,16 @@ from . import _contacts
 from ._contacts import ContactCache, allocate, describe_overflow, rebuild_if_needed
 from . import _run
 from ._record import accumulate, empty_bins, step_observables
-from ._run import normalise_record as _normalise_record
 from ._solver import compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum, wall_contacts
 from ._types import Params, Scene, Solver, State
 from ._validate import check_all, check_t_end, is_concrete
 
 __all__ = ["step", "rollout", "simulate", "init_contacts", "friction_on", "ContactOverflowError"]
+
+
+def _normalise_record(record) -> tuple:
+    """``record`` normalised (``_run.normalise_record``); ValueError for what CD does not record."""
+    return _run.normalise_record(record, lacks=_run.CD_LACKS, engine="the CD engine (jaxgran.simulate)")
 
 
 class ContactOverflowError(RuntimeError):

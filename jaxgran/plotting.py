@@ -11,6 +11,9 @@ returns the axes (its figure is ``ax.figure``; save it with
 
 ``records`` is the dict returned by ``jaxgran.simulate`` (or ``io.load_run``)
 with ``"states"`` recorded: ``x`` (K+1, N, 2), ``v``, ``omega`` and ``t``.
+
+Movies (``animate``: MP4, GIF, or inline HTML in a notebook) and the force
+network (``force_chains``) live in ``_movie.py`` and ``_chains.py``.
 """
 
 from __future__ import annotations
@@ -20,12 +23,14 @@ from typing import NamedTuple
 import numpy as np
 
 from . import observables
+from ._chains import chain_segments, force_chains
+from ._movie import animate, ffmpeg_path
 from .observables import energies
 from .records import need
 
 __all__ = ["new_axes", "plot_snapshots", "plot_energy", "plot_com_height", "energies",
            "snapshot_indices", "snapshot_offsets",
-           "SnapshotLayout"]
+           "SnapshotLayout", "animate", "ffmpeg_path", "force_chains", "chain_segments", "show", "in_notebook"]
 
 
 def new_axes(figsize=(6.0, 4.0), ncols: int = 1, **subplot_kw):
@@ -35,6 +40,47 @@ def new_axes(figsize=(6.0, 4.0), ncols: int = 1, **subplot_kw):
     fig = Figure(figsize=figsize, layout="constrained")
     axes = fig.subplots(1, ncols, subplot_kw=subplot_kw or None)
     return axes
+
+
+def in_notebook() -> bool:
+    """True inside a Jupyter kernel (where figures can be shown inline)."""
+    import sys
+
+    ipython = sys.modules.get("IPython")
+    shell = ipython.get_ipython() if ipython is not None else None
+    return shell is not None and type(shell).__name__ == "ZMQInteractiveShell"
+
+
+def show(fig_or_ax, name: str, out: str | None = None, dpi: int = 100):
+    """Show a figure inline in a notebook, or write it to a file outside one.
+
+    In a Jupyter kernel the figure is displayed; it is also written when
+    ``out`` or ``$JAXGRAN_OUT`` names a directory.  Elsewhere (a script, the
+    tests) it is written to ``out``, else ``$JAXGRAN_OUT``, else the current
+    directory, as ``<name>.png`` (atomically).  Returns the path written or None.
+    """
+    import os
+
+    from .io import atomic_savefig
+
+    if isinstance(fig_or_ax, np.ndarray):   # the axes of new_axes(ncols=...)
+        fig_or_ax = fig_or_ax.flat[0]
+    fig = getattr(fig_or_ax, "figure", fig_or_ax)
+    if not isinstance(name, str) or not name or os.sep in name:
+        raise ValueError(f"name must be a file name stem without a directory, got {name!r}")
+    notebook = in_notebook()
+    if notebook:
+        import io as _bytes
+
+        from IPython.display import Image, display
+        # as PNG bytes: a pyplot-free Figure has no inline formatter of its own
+        buf = _bytes.BytesIO()
+        fig.savefig(buf, format="png", dpi=dpi)
+        display(Image(data=buf.getvalue(), format="png"))
+    out = out or os.environ.get("JAXGRAN_OUT") or (None if notebook else ".")
+    if out is None:
+        return None
+    return atomic_savefig(fig, os.path.join(out, name + ".png"), dpi=dpi)
 
 
 def snapshot_indices(records, times) -> list[int]:

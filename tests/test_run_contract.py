@@ -96,12 +96,22 @@ def test_records_missing_an_info_statistic_are_refused():
 
 def test_an_event_driven_run_with_a_progress_bar_is_the_same_run_cut_at_output_times(capfd):
     scene, params, state = box_gas(40, eps=0.9, mu=0.3, beta0=0.2, gravity=(0.0, -G))
-    runs = [jaxgran.ed.simulate(scene, params, state, 0.02, record=jg.RECORDABLE, every=EVERY, progress=p)
+    runs = [jaxgran.ed.simulate(scene, params, state, 0.02, record=jaxgran.ed.RECORDS, every=EVERY, progress=p)
             for p in (False, True)]
     assert "100.0%" in capfd.readouterr().err
     (plain, rec), (shown, rec_shown) = runs
     assert rec["info"]["n_collisions"] > 100
     for f in ("x", "v", "omega"):
         np.testing.assert_array_equal(getattr(shown, f), getattr(plain, f))
-    for key in ("t_bins", "x", "v", "omega", "impacts", "impulse", "wall_impulse"):
+    for key in ("t_bins", "x", "v", "omega", "impacts", "impulse", "wall_impulse") + _run.CONTACT_KEYS:
         np.testing.assert_array_equal(rec_shown[key], rec[key], err_msg=key)
+    # the collision log goes on across the engine calls (one per interval here), in the run's own frames
+    assert set(np.unique(rec_shown["contact_frame"])) == set(range(1, 21))
+
+
+def test_the_contacts_record_is_in_the_contract_and_the_cd_engine_refuses_it_by_name():
+    assert "contacts" in _run.RECORDABLE and "contacts" in jaxgran.ed.RECORDS
+    assert "contacts" not in jg.RECORDABLE   # what jaxgran.simulate records
+    scene, params, state = bouncing_ball(H0, eps=EPS)
+    with pytest.raises(ValueError, match="CD engine.*contacts"):
+        jg.simulate(scene, params, state, jg.Solver(dt=1e-5), T_END, record=("states", "contacts"), every=EVERY)

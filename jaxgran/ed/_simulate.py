@@ -16,7 +16,8 @@ from ._state import EDState
 
 __all__ = ["simulate", "InelasticCollapseError", "EventLimitError", "RECORDS"]
 
-RECORDS = _run.RECORDABLE   # the same names as jaxgran.simulate's
+RECORDS = _run.RECORDABLE   # jaxgran.simulate's names (jaxgran.RECORDABLE) and "contacts"
+CONTACT_LOG_ROWS = 1024  # initial rows of the collision log (record "contacts"); it doubles when full
 MAX_STREAK = 100  # consecutive collisions of one particle < min_dt apart that mean collapse
 PROGRESS_STEPS = 100  # engine calls of a run with a progress bar (fewer if it has fewer intervals)
 
@@ -65,7 +66,8 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              So a pile whose bottom spheres are kept rattling by TC-elastic
              collisions (every few tc) does not rest on the floor: it goes on
              with TC micro-collisions, as without resting contacts.
-    record:  names among "states", "impacts", "impulse", "wall_impulse".
+    record:  names among "states", "impacts", "impulse", "wall_impulse", "contacts"
+             (``RECORDS``; "contacts" is ED's alone so far).
     every:   output and bin interval, s; (t_end - t) / every must be a whole
              number (``jaxgran._run.time_grid``).  None: one interval, the whole
              run (states at t and t_end), as in ``jaxgran.simulate``.
@@ -100,6 +102,17 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
       wall_impulse (K, 4, 2): impulse exerted by the particles on the walls
           left, right, bottom, top (zero where absent) per bin, kg m/s,
           collisions and resting contacts (weight and friction) alike;
+      contacts: the collisions of each bin, summed per pair and per
+          particle-wall contact (``contacts_from_log``): contact_frame (M,)
+          int32, the frame k = bin + 1 that ends the bin; contact_i (M,) int32;
+          contact_j (M,) int32, the partner (i < j) or a wall, -1 left, -2
+          right, -3 bottom, -4 top; contact_n (M, 2), the unit normal from j
+          into i; contact_pn, contact_pt (M,) the normal and tangential
+          (t = (-n_y, n_x)) impulse on i over the bin, kg m/s.  Collisions
+          only: a sphere resting on a wall (above) has no rows for the weight
+          and friction it puts on the wall between collisions, nor for the
+          normal momentum its landing removes, so where spheres rest on a
+          wall its rows do not add up to its wall_impulse;
     and always ``info``, the run's statistics, as for ``jaxgran.simulate``:
     max_overlap (m, largest overlap seen at any event or output time) and
     wall_time_s, then n_collisions (pairs), n_wall_collisions,
@@ -147,6 +160,9 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     impacts = np.zeros((K, n) if want["impacts"] else (1, 1), dtype=np.int64)
     impulse = np.zeros((K, n) if want["impulse"] else (1, 1))
     wall_imp = np.zeros((K, 4, 2) if want["wall_impulse"] else (1, 4, 2))
+    clog_i = np.zeros((CONTACT_LOG_ROWS if want["contacts"] else 0, 3), dtype=np.int64)  # collision log
+    clog_f = np.zeros((clog_i.shape[0], 4))
+    n_log = 0
     istat = np.zeros(E.N_ISTAT, dtype=np.int64)
     fail = np.zeros(2, dtype=np.int64)
     limit = np.iinfo(np.int64).max if max_events is None else int(max_events)
@@ -160,12 +176,14 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     while True:
         j1 = min(K, j0 + per_call)
         cut = (lambda a, on, extra=1: a[j0:j1 + extra] if on else a)
-        status = E.run(*eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
-                       float(min_dt), MAX_STREAK, t_out[j0:j1 + 1], size, want["states"], want["impacts"],
-                       want["impulse"], want["wall_impulse"], cut(out_x, want["states"]),
-                       cut(out_v, want["states"]), cut(out_w, want["states"]), cut(impacts, want["impacts"], 0),
-                       cut(impulse, want["impulse"], 0), cut(wall_imp, want["wall_impulse"], 0), limit,
-                       istat, fstat, fail)
+        # the log (regrown by the engine) and its row count carry over; rows log the global bin j0 + b
+        status, clog_i, clog_f, n_log = E.run(
+            *eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
+            float(min_dt), MAX_STREAK, t_out[j0:j1 + 1], size, want["states"], want["impacts"],
+            want["impulse"], want["wall_impulse"], cut(out_x, want["states"]),
+            cut(out_v, want["states"]), cut(out_w, want["states"]), cut(impacts, want["impacts"], 0),
+            cut(impulse, want["impulse"], 0), cut(wall_imp, want["wall_impulse"], 0), limit,
+            istat, fstat, fail, want["contacts"], clog_i, clog_f, n_log, j0)
         if status != E.OK or j1 >= K:
             break
         bar.update(j1 - j0)
@@ -184,6 +202,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
         out_x[0], out_v[0], out_w[0] = state.x, state.v, state.omega
         states = (out_x, out_v, out_w)
     bins = {"impacts": impacts, "impulse": impulse, "wall_impulse": wall_imp}
+    contacts = contacts_from_log(clog_i[:n_log], clog_f[:n_log]) if want["contacts"] else None
     n_coll = int(istat[E.N_PAIR] + istat[E.N_WALL])
     rate = (lambda c: c / wall_time) if wall_time > 0 else (lambda c: math.nan)
     info = dict(
@@ -194,8 +213,47 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
         n_landings=int(istat[E.N_LAND]), n_roll_events=int(istat[E.N_ROLL]), n_resting=int(np.sum(rest != E.FREE)),
         n_events=int(istat[E.N_EVENTS]), events_per_second=rate(int(istat[E.N_EVENTS])),
         collisions_per_second=rate(n_coll))
-    rec = _run.assemble(record, t_out, info, states=states, bins={k: bins[k] for k in record if k in bins})
+    rec = _run.assemble(record, t_out, info, states=states, bins={k: bins[k] for k in record if k in bins},
+                         contacts=contacts)
     return final, rec
+
+
+def contacts_from_log(log_i, log_f) -> dict:
+    """The ``"contacts"`` record from a collision log: rows of ``log_i``
+    (bin, i, partner) and ``log_f`` (n_x, n_y, P_n, P_t), see ``E.run``.
+
+    A pair is stored once with i < j (swapping the two flips the normal and
+    keeps P_n, P_t).  The collisions of one contact in one bin are summed as
+    impulse vectors P = sum(P_n n + P_t t); the stored normal is the P_n-weighted
+    mean normal (normalised), and P_n, P_t are P's components along it, so that
+    P = pn n + pt t holds exactly for every row.  Rows are sorted by frame, i, j.
+    """
+    b = log_i[:, 0].astype(np.int64)
+    i, j = log_i[:, 1].astype(np.int64), log_i[:, 2].astype(np.int64)
+    n, pn, pt = log_f[:, 0:2].copy(), log_f[:, 2], log_f[:, 3]
+    swap = (j >= 0) & (j < i)
+    i, j = np.where(swap, j, i), np.where(swap, i, j)
+    n[swap] *= -1.0
+    tang = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    vec = pn[:, None] * n + pt[:, None] * tang
+    # one int64 key per (bin, i, j), j shifted past the wall codes: a 1-D unique is fast
+    span = int(max(i.max(initial=0), j.max(initial=0))) + 5
+    if (int(b.max(initial=0)) + 1) * span * span < 2**62:
+        uniq, inv = np.unique((b * span + i) * span + (j + 4), return_inverse=True)
+        cols = np.stack([uniq // (span * span), (uniq // span) % span, uniq % span - 4], axis=1)
+    else:  # pragma: no cover - keys beyond int64: the slower row-wise unique
+        cols, inv = np.unique(np.stack([b, i, j], axis=1), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    m = cols.shape[0]
+    sums = lambda w: np.bincount(inv, weights=w, minlength=m)
+    p_sum = np.stack([sums(vec[:, 0]), sums(vec[:, 1])], axis=1)
+    n_sum = np.stack([sums(pn * n[:, 0]), sums(pn * n[:, 1])], axis=1)
+    norm = np.linalg.norm(n_sum, axis=1, keepdims=True)
+    n_hat = np.divide(n_sum, norm, out=np.zeros_like(n_sum), where=norm > 0)
+    t_hat = np.stack([-n_hat[:, 1], n_hat[:, 0]], axis=1)
+    return {"contact_frame": (cols[:, 0] + 1).astype(np.int32), "contact_i": cols[:, 1].astype(np.int32),
+            "contact_j": cols[:, 2].astype(np.int32), "contact_n": n_hat,
+            "contact_pn": np.sum(p_sum * n_hat, axis=1), "contact_pt": np.sum(p_sum * t_hat, axis=1)}
 
 
 def _scalar_params(params: Params):
