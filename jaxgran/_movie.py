@@ -74,9 +74,9 @@ def _atomic_path(path):
     fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + ".",
                                suffix=os.path.splitext(path)[1])
     os.close(fd)
-    from .io import _umask
-
-    os.chmod(tmp, 0o666 & ~_umask())   # mkstemp makes 0600; give the movie the usual mode
+    mask = os.umask(0)   # the process's umask (read by setting it, then restored)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)   # mkstemp makes 0600; give the movie the usual mode
     try:
         yield tmp
         os.replace(tmp, path)
@@ -107,7 +107,7 @@ def animate(scene, records, path=None, color_by="speed", *, frames=None, fps: fl
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .plotting import _colours
+    from .plotting import colour_values
 
     x = need(records, "x").astype(float)
     t = need(records, "t").astype(float)
@@ -119,7 +119,7 @@ def animate(scene, records, path=None, color_by="speed", *, frames=None, fps: fl
         raise ValueError(f"fps must be a number > 0, got {fps!r}")
     path, writer, rc = _writer(path, fps, animation)
 
-    values, default_cmap, lims, label = _colours(records, color_by, x.shape[1])
+    values, default_cmap, lims, label = colour_values(records, color_by, x.shape[1])
     xlim, ylim = frame_limits(scene, x[idx], r)
     aspect = (ylim[1] - ylim[0]) / (xlim[1] - xlim[0])
     fig = Figure(figsize=figsize or (min(8.0, max(3.0, 6.0 / aspect)), min(8.0, max(3.0, 6.0 * aspect)) + 0.6),

@@ -137,7 +137,7 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
     frames, shifts, left, right, gap = snapshot_offsets(records, scene, times, gap)
     if ax is None:
         ax = new_axes(figsize=(1.6 * len(frames) + 1.5, 6.0))
-    values, default_cmap, lims, label = _colours(records, color_by, x.shape[1])
+    values, default_cmap, lims, label = colour_values(records, color_by, x.shape[1])
     cmap = cmap or default_cmap
     vmin = lims[0] if vmin is None else vmin
     vmax = lims[1] if vmax is None else vmax
@@ -223,8 +223,9 @@ def plot_com_height(records, scene, ax=None, free_fall: bool = True):
     return ax
 
 
-def _colours(records, color_by, n):
-    """(values or None, cmap, (vmin, vmax), colorbar label)."""
+def colour_values(records, color_by, n):
+    """The colouring of N = ``n`` disks by ``color_by`` (see ``plot_snapshots``):
+    (values or None, cmap, (vmin, vmax), colorbar label)."""
     if color_by is None:
         return None, None, (None, None), ""
     if isinstance(color_by, str):
