@@ -277,6 +277,8 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         ``"impulse"``: per-particle sums of |dP_n| per interval (K, N), kg m/s;
         ``"wall_impulse"``: impulse exerted by the particles on each wall per
           interval (K, 4, 2), walls ordered left, right, bottom, top.
+        (``"contacts"``, ``jaxgran.ed.simulate``'s per-contact impulses, is not
+        recorded by this engine yet: ValueError.)
       every: recording interval in s, a multiple of ``solver.dt`` (None: one
         interval, the whole run).  Bins cover [t0 + k every, t0 + (k+1) every).
       progress: show a progress bar on stderr (None: for runs longer than 20
