@@ -27,6 +27,11 @@ elastic gas is what event-driven dynamics does exactly):
   Not stationary by ``t_max``: ``RuntimeError`` saying so.  The paper's pile
   becomes stationary after 0.1-0.15 s (1.4 million collisions, seconds).
 
+Two choices the paper leaves open are options (``docs/paper-open-choices.md``):
+``thermostat=False`` rescales only the initial velocities and then lets the
+elastic gas evolve freely (it heats as the lattice settles, see above);
+``duration`` relaxes for exactly that time instead of until stationary.
+
 The result is deterministic: the same input state gives the same relaxed
 state, bit for bit, on the same machine and numba build.
 """
@@ -57,13 +62,20 @@ class RelaxInfo(NamedTuple):
 
 def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1e-3,
           window: float = 10e-3, dz: float = 2e-3, tol_density: float | None = None, tol_energy: float = 0.1,
-          t_min: float = 0.05, t_max: float = 0.5, progress: bool = False):
+          t_min: float = 0.05, t_max: float = 0.5, thermostat: bool = True, duration: float | None = None,
+          progress: bool = False):
     """Relax ``state`` in ``scene`` elastically and smoothly, thermostatted at ``v_rms`` (m/s).
 
     Returns ``(state, info)``: a ``State`` of float64 NumPy arrays at t = 0
     (the paper's clock starts when the bottom is removed), zero spin, velocities
     with rms exactly ``v_rms``; and a ``RelaxInfo``.  See the module docstring
     for the method.  Times in s, ``dz`` in m.
+
+    ``thermostat=False``: the velocities are scaled to ``v_rms`` once, at the
+    start, and the final velocities are those the elastic dynamics left (rms
+    in ``info.v_rms_before_last_rescale``).  ``duration`` (s, a whole number
+    of ``segment``): relax for exactly this long, no stationarity test
+    (``t_min``, ``t_max`` and the tolerances are then unused).
     """
     from . import ed  # numba is loaded only when a relaxation actually runs
 
@@ -77,6 +89,14 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
             raise ValueError(f"{name} must be a finite number > 0, got {val!r}")
     if not (isinstance(t_min, (int, float, np.floating, np.integer)) and 0 <= t_min <= t_max):
         raise ValueError(f"t_min must lie in [0, t_max = {t_max!r}] s, got {t_min!r}")
+    if not isinstance(thermostat, bool):
+        raise TypeError(f"thermostat must be True or False, got {thermostat!r}")
+    if duration is not None:
+        if isinstance(duration, bool) or not isinstance(duration, (int, float, np.floating, np.integer)) \
+                or not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration must be a finite number of seconds > 0 or None, got {duration!r}")
+        if abs(round(duration / segment) * segment - duration) > 1e-9 * duration:
+            raise ValueError(f"duration = {duration!r} s must be a whole multiple of segment = {segment!r} s")
     per_window = round(window / segment)
     if per_window < 1 or abs(per_window * segment - window) > 1e-9 * window:
         raise ValueError(f"window = {window!r} s must be a whole multiple of segment = {segment!r} s")
@@ -90,13 +110,20 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
     edges = lo + dz * np.arange(int(math.ceil((np.max(x[:, 1]) - lo) / dz)) + 4)
     counts, energies, prev, streak, n_coll = [], [], None, 0, 0
     d_change = e_change = math.inf
-    n_segments = int(round(t_max / segment))
+    n_segments = int(round((t_max if duration is None else duration) / segment))
     r = v_rms
     for k in range(1, n_segments + 1):
         final, rec = ed.simulate(scene, SMOOTH_ELASTIC, st, k * segment, tc=0.0, record=())
         n_coll += rec["n_collisions"] + rec["n_wall_collisions"]
         r = _rms(final.v)
-        st = State(x=final.x, v=final.v * (v_rms / r), omega=np.zeros(n), t=k * segment)
+        # without the thermostat the run continues the engine's own event sequence (contacts)
+        st = (State(x=final.x, v=final.v * (v_rms / r), omega=np.zeros(n), t=k * segment) if thermostat
+              else final)
+        if duration is not None:
+            if k == n_segments:
+                return State(x=st.x, v=st.v, omega=np.zeros(n), t=np.float64(0.0)), \
+                    RelaxInfo(k * segment, r, math.nan, math.nan, int(n_coll))
+            continue
         z = np.clip(final.x[:, 1], edges[0], edges[-1] - 1e-12)
         counts.append(np.histogram(z, edges)[0])
         energies.append(np.histogram(z, edges, weights=np.sum(final.v ** 2, axis=1))[0])
@@ -118,7 +145,7 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
             if progress:
                 print(file=sys.stderr)
             info = RelaxInfo(k * segment, r, d_change, e_change, int(n_coll))
-            return State(x=st.x, v=st.v, omega=st.omega, t=np.float64(0.0)), info
+            return State(x=st.x, v=st.v, omega=np.zeros(n), t=np.float64(0.0)), info
     raise RuntimeError(
         f"relaxation not stationary after t_max = {t_max!r} s: last window's density change {d_change:.4f} "
         f"(tol_density {tol_density}), energy change {e_change:.3f} (tol_energy {tol_energy}); "

@@ -110,6 +110,7 @@ def paper_number(index: int, n: int = PAPER_N) -> int:
 def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float = 1e-3,
                  density: float = 2500.0, width_d: float = 20.2, delta: float = 0.01,
                  v_rms: float = 0.05, bottom: bool = False, relaxed: bool = True,
+                 thermostat: bool = True, t_relax: float | None = None, settle: float = 0.0,
                  **param_overrides):
     """The paper's falling pile of glass spheres: ``(scene, params, state)``.
 
@@ -144,6 +145,18 @@ def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float
     ``relaxed=False``: the unrelaxed lattice with the random velocities.
     Positions and velocities are float64 NumPy values converted with
     ``jnp.asarray`` like every builder's.
+
+    Choices the paper leaves open (``docs/paper-open-choices.md``; the defaults
+    are today's protocol, and only non-default values enter the cache key):
+    ``thermostat=False`` relaxes without rescaling the velocities after the
+    start (``relax(thermostat=False)``: the pile heats as it settles);
+    ``t_relax`` (s) relaxes for exactly that time instead of until stationary;
+    ``settle`` (s) then lets the relaxed pile settle with the floor in place
+    under the pile's own dissipative law (these params, event-driven, TC
+    model tc = 1e-5 s) before the bottom goes -- a pile compacted under
+    gravity, keeping the velocities and spins it has left.  Settling is costly
+    (the pile's collision rate grows as it comes to rest: about 5 s of CPU for
+    the first 10 ms of the paper's pile, 45 s for the next 10 ms).
     """
     if preset not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
@@ -152,6 +165,16 @@ def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float
         raise TypeError(f"falling_pile() got unexpected keyword argument(s) {', '.join(map(repr, bad))}; "
                         f"parameter overrides must be Params fields {_PARAM_FIELDS}")
     n = _positive_int("n", n)
+    if not isinstance(thermostat, bool):
+        raise TypeError(f"thermostat must be True or False, got {thermostat!r}")
+    if t_relax is not None and not (isinstance(t_relax, (int, float, np.floating, np.integer))
+                                    and not isinstance(t_relax, bool) and math.isfinite(t_relax) and t_relax > 0):
+        raise ValueError(f"t_relax must be a finite number of seconds > 0 or None, got {t_relax!r}")
+    if isinstance(settle, bool) or not isinstance(settle, (int, float, np.floating, np.integer)) \
+            or not (math.isfinite(settle) and settle >= 0):
+        raise ValueError(f"settle must be a finite number of seconds >= 0, got {settle!r}")
+    if settle > 0 and not relaxed:
+        raise ValueError(f"settle = {settle!r} s needs relaxed=True (it settles the relaxed pile)")
     if not density > 0:
         raise ValueError(f"density must be > 0 kg/m^3, got {density!r}")
     width = width_d * d
@@ -159,12 +182,22 @@ def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float
     v = _random_velocities(n, v_rms, seed)
     walls = Walls(left=0.0, right=float(width), bottom=0.0 if bottom else None)
     scene = _spheres(n, d / 2, density, walls, (0.0, -9.81))
+    params = Params(**{**PRESETS[preset], **param_overrides})
+    omega = np.zeros(n)
     if relaxed:
         key = dict(n=n, seed=int(seed), d=float(d), delta=float(delta), width_d=float(width_d),
                    v_rms=float(v_rms))
-        x, v = _relaxed(key, dataclasses.replace(scene, walls=dataclasses.replace(walls, bottom=0.0)), x, v)
-    params = Params(**{**PRESETS[preset], **param_overrides})
-    state = State(x=jnp.asarray(x), v=jnp.asarray(v), omega=jnp.asarray(np.zeros(n)), t=0.0)
+        # only non-default protocol choices enter the key: the shipped and cached piles stay valid
+        if not thermostat:
+            key["thermostat"] = False
+        if t_relax is not None:
+            key["t_relax"] = float(t_relax)
+        if settle > 0:
+            key.update(settle=float(settle), density=float(density),
+                       law={f: float(getattr(params, f)) for f in _PARAM_FIELDS})
+        x, v, omega = _relaxed(key, dataclasses.replace(scene, walls=dataclasses.replace(walls, bottom=0.0)),
+                               params, x, v)
+    state = State(x=jnp.asarray(x), v=jnp.asarray(v), omega=jnp.asarray(omega), t=0.0)
     return scene, params, state
 
 
@@ -186,8 +219,8 @@ def relaxed_file_name(key: dict) -> str:
     return f"falling_pile-{hashlib.sha256(full.encode()).hexdigest()[:16]}.npz"
 
 
-def _relaxed(key, scene, x, v):
-    """(x, v) of the relaxed pile for ``key``: shipped, cached, or computed and cached."""
+def _relaxed(key, scene, params, x, v):
+    """(x, v, omega) of the relaxed pile for ``key``: shipped, cached, or computed and cached."""
     from . import io, relaxation
 
     name = relaxed_file_name(key)
@@ -197,16 +230,22 @@ def _relaxed(key, scene, x, v):
             with np.load(path, allow_pickle=False) as f:
                 meta = json.loads(str(f["__meta__"]))
                 if meta.get("key") == key and meta.get("version") == RELAX_VERSION:
-                    return f["x"], f["v"]
+                    return f["x"], f["v"], (f["omega"] if "omega" in f.files else np.zeros(len(x)))
     state, info = relaxation.relax(scene, State(x=x, v=v, omega=np.zeros(len(x)), t=0.0), v_rms=key["v_rms"],
-                                  progress=True)
+                                   thermostat=key.get("thermostat", True), duration=key.get("t_relax"),
+                                   progress=True)
+    if key.get("settle"):
+        from . import ed
+        state, _ = ed.simulate(scene, params, state, key["settle"], tc=1e-5, record=())
+    x, v, omega = np.asarray(state.x, float), np.asarray(state.v, float), np.asarray(state.omega, float)
     meta = dict(key=key, version=RELAX_VERSION, info=info._asdict())
     try:
         with io.atomic_write(os.path.join(relaxed_cache_dir(), name)) as f:
-            np.savez(f, x=state.x, v=state.v, __meta__=np.array(json.dumps(meta)))
+            np.savez(f, x=x, v=v, **({"omega": omega} if key.get("settle") else {}),
+                     __meta__=np.array(json.dumps(meta)))
     except OSError as e:  # a read-only home must not stop a simulation
         warnings.warn(f"could not cache the relaxed pile in {relaxed_cache_dir()!r}: {e}", stacklevel=3)
-    return state.x, state.v
+    return x, v, omega
 
 
 def bouncing_ball(h0: float, eps: float, r: float = 0.5e-3, *, density: float = 2500.0,

@@ -138,3 +138,96 @@ def test_relax_needs_random_velocities():
     scene, _, lattice = falling_pile("b", n=20, bottom=True, relaxed=False, v_rms=0.0)
     with pytest.raises(ValueError, match="all zero"):
         relaxation.relax(scene, lattice)
+
+
+# ------------------------------------------------ protocol options (issue 17; defaults keep today's pile)
+
+
+def _small_lattice(n=60):
+    scene, _, lattice = falling_pile("b", n=n, bottom=True, relaxed=False)
+    return scene, State(x=np.asarray(lattice.x, float), v=np.asarray(lattice.v, float), omega=np.zeros(n), t=0.0)
+
+
+def test_relax_without_thermostat_keeps_the_elastic_dynamics_energy():
+    """Elastic, smooth, no thermostat: kinetic + potential energy is conserved, so the
+    final state's total energy equals the start's (the thermostat would pin v_rms instead)."""
+    scene, st = _small_lattice()
+    out, info = relaxation.relax(scene, st, thermostat=False, duration=0.02)
+    m, g = np.asarray(scene.mass, float), 9.81
+    energy = (lambda x, v: float(np.sum(m * (0.5 * np.sum(v ** 2, axis=1) + g * x[:, 1]))))
+    assert energy(out.x, out.v) == pytest.approx(energy(st.x, st.v), rel=1e-9)
+    assert _rms(out.v) != pytest.approx(0.05, rel=1e-3)
+    assert info.v_rms_before_last_rescale == pytest.approx(_rms(out.v), rel=1e-12)
+
+
+def test_relax_for_a_fixed_duration_stops_at_that_time_without_the_stationarity_test():
+    scene, st = _small_lattice()
+    _, info = relaxation.relax(scene, st, duration=0.007, tol_density=1e-12, tol_energy=1e-12)
+    assert info.t_relax == pytest.approx(0.007) and math.isnan(info.density_change)
+
+
+@pytest.mark.parametrize("kw, err, match", [({"duration": 0.0}, ValueError, "duration"),
+                                            ({"duration": 1.5e-3 + 1e-4}, ValueError, "duration"),
+                                            ({"thermostat": 1}, TypeError, "thermostat")])
+def test_relax_rejects_bad_protocol_options(kw, err, match):
+    scene, st = _small_lattice(20)
+    with pytest.raises(err, match=match):
+        relaxation.relax(scene, st, **kw)
+
+
+def test_default_protocol_options_keep_the_shipped_pile(no_relaxing):
+    a = falling_pile("b", thermostat=True, t_relax=None, settle=0.0)[2]
+    b = falling_pile("b")[2]
+    np.testing.assert_array_equal(np.asarray(a.x), np.asarray(b.x))
+
+
+def test_each_protocol_option_is_its_own_cached_pile(monkeypatch, tmp_path):
+    monkeypatch.setenv("JAXGRAN_CACHE", str(tmp_path))
+    base = np.asarray(falling_pile("b", n=60, seed=2)[2].x)
+    for kw in (dict(thermostat=False), dict(t_relax=0.02)):
+        other = np.asarray(falling_pile("b", n=60, seed=2, **kw)[2].x)
+        assert not np.allclose(other, base), kw
+    assert len(os.listdir(tmp_path)) == 3
+
+
+def test_falling_pile_t_relax_relaxes_for_exactly_that_time(monkeypatch, tmp_path):
+    monkeypatch.setenv("JAXGRAN_CACHE", str(tmp_path))
+    seen = []
+    real = relaxation.relax
+    monkeypatch.setattr(relaxation, "relax", lambda *a, **k: seen.append(k) or real(*a, **k))
+    falling_pile("b", n=60, seed=2, t_relax=0.004, thermostat=False)
+    assert seen[0]["duration"] == 0.004 and seen[0]["thermostat"] is False
+
+
+def test_a_settled_pile_sinks_and_slows_under_its_dissipative_law(monkeypatch, tmp_path):
+    """Settling on the floor with eps = 0.9 and friction: the centre of mass drops (the
+    lattice compacts under gravity), the mechanical energy (which the elastic relaxation
+    conserves) falls, and spins appear."""
+    monkeypatch.setenv("JAXGRAN_CACHE", str(tmp_path))
+    _, _, relaxed_ = falling_pile("b", n=60, seed=2)
+    scene, _, settled = falling_pile("b", n=60, seed=2, settle=0.01)
+    m, r = np.asarray(scene.mass, float), np.asarray(scene.radius, float)
+
+    def energy(st):
+        x, v, w = (np.asarray(a, float) for a in (st.x, st.v, st.omega))
+        return float(np.sum(m * (0.5 * np.sum(v ** 2, axis=1) + 9.81 * x[:, 1] + 0.5 * scene.q * (r * w) ** 2)))
+
+    assert np.mean(np.asarray(settled.x)[:, 1]) < np.mean(np.asarray(relaxed_.x)[:, 1])
+    assert energy(relaxed_) - energy(settled) > 0.5 * float(np.sum(m)) * _rms(relaxed_.v) ** 2 * 0.3
+    assert np.any(np.asarray(settled.omega) != 0) and scene.walls.bottom is None
+
+
+def test_the_settled_pile_depends_on_the_law_it_settled_under(monkeypatch, tmp_path):
+    monkeypatch.setenv("JAXGRAN_CACHE", str(tmp_path))
+    a = np.asarray(falling_pile("b", n=60, seed=2, settle=0.005)[2].v)
+    b = np.asarray(falling_pile("a", n=60, seed=2, settle=0.005)[2].v)
+    assert not np.allclose(a, b)
+
+
+@pytest.mark.parametrize("kw, err, match", [({"settle": -1.0}, ValueError, "settle"),
+                                            ({"settle": 0.01, "relaxed": False}, ValueError, "settle"),
+                                            ({"t_relax": 0.0}, ValueError, "t_relax"),
+                                            ({"thermostat": "no"}, TypeError, "thermostat")])
+def test_falling_pile_rejects_bad_protocol_options(kw, err, match):
+    with pytest.raises(err, match=match):
+        falling_pile("b", n=20, **kw)
