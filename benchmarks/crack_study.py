@@ -59,6 +59,7 @@ STICK_WINDOW = (0.050, 0.065)   # s: the paper's sticking of #371 at 0.055 s
 EVERY = 1e-3
 RECORD = ("states", "impacts", "impulse", "wall_impulse")
 ARCH_FACTOR = 10.0
+BIG = 150   # spheres: a "big" crack splits the pile into two pieces of at least this many (about 8 rows)
 
 # (group, label, falling_pile keywords, jaxgran.ed.simulate keywords)
 POINTS = [
@@ -123,6 +124,7 @@ def measure(rec, scene, detector=False) -> dict:
             for c in found:
                 per_t[c.t] = per_t.get(c.t, 0) + 1
             out["max_open_cracks"] = max(per_t.values(), default=0)
+        out[f"big_{g:g}"] = _crack_dict(ob.first_crack(early, scene, gap=g, min_size=BIG))
     if detector:
         out["detector"] = {f"{g:g}/{m}": _crack_dict(ob.first_crack(early, scene, gap=g, min_size=m))
                            for g, m in DETECTOR}
@@ -166,7 +168,7 @@ def run_one(pile, law, sim, seed, engine, n, t_end, cd_settings=(1e-5, 20)):
 
 
 def _key(label_spec, seed, engine, n, t_end):
-    full = json.dumps(dict(spec=label_spec, seed=seed, engine=engine, n=n, t_end=t_end, v=1), sort_keys=True)
+    full = json.dumps(dict(spec=label_spec, seed=seed, engine=engine, n=n, t_end=t_end, v=2), sort_keys=True)
     return hashlib.sha256(full.encode()).hexdigest()[:16]
 
 
@@ -228,6 +230,12 @@ def summarise(runs):
                 row[f"_t_{g}"] = [c["t"] for c in hit]
                 row[f"_z_{g}"] = [c["z"] for c in hit]
                 row[f"_below_{g}"] = [c["n_below"] for c in hit]
+                big = [r[f"big_{g}"] for r in ok if r[f"big_{g}"]]
+                row[f"p_big_{g}"] = len(big) / len(ok)
+                row[f"big_t_{g}"] = _med([c["t"] for c in big])
+                row[f"big_below_{g}"] = _med([c["n_below"] for c in big])
+                row[f"_big_t_{g}"] = [c["t"] for c in big]
+                row[f"_big_below_{g}"] = [c["n_below"] for c in big]
             row["p_multi_crack"] = float(np.mean([r["max_open_cracks"] >= 2 for r in ok]))
             row["sticks_mean"] = float(np.mean([r["sticks"] for r in ok]))
             row["stick_longest_max"] = float(np.max([r["stick_longest"] for r in ok]))
@@ -243,11 +251,13 @@ def summarise(runs):
 
 
 CSV_COLUMNS = ["group", "point", "engine", "seeds", "failed", "p_crack_0.05", "crack_t_0.05", "crack_z_0.05",
-               "crack_below_0.05", "p_crack_0.1", "crack_t_0.1", "crack_z_0.1", "crack_below_0.1", "p_multi_crack",
+               "crack_below_0.05", "p_crack_0.1", "crack_t_0.1", "crack_z_0.1", "crack_below_0.1", "p_big_0.05", "big_t_0.05", "big_below_0.05", "p_big_0.1",
+               "big_t_0.1", "big_below_0.1", "p_multi_crack",
                "sticks_mean", "stick_longest_max", "p_stick_at_arch", "p_arch", "arch_t", "nc_peak_t",
                "side_force_0", "v_end"]
 RUN_COLUMNS = ["group", "point", "engine", "seed", "failed", "crack_0.05_t", "crack_0.05_z", "crack_0.05_below",
-               "crack_0.1_t", "crack_0.1_z", "crack_0.1_below", "max_open_cracks", "sticks", "stick_longest",
+               "crack_0.1_t", "crack_0.1_z", "crack_0.1_below", "big_0.05_t", "big_0.05_below", "big_0.1_t",
+               "big_0.1_below", "max_open_cracks", "sticks", "stick_longest",
                "stick_first", "stick_at_arch", "arch_t", "nc_peak_t", "side_force_0", "v_end", "run_seconds"]
 
 
@@ -266,6 +276,9 @@ def _flat(r):
         c = r.get(f"crack_{g}")
         for f, name in (("t", "t"), ("z", "z"), ("n_below", "below")):
             out[f"crack_{g}_{name}"] = c[f] if c else None
+        c = r.get(f"big_{g}")
+        for f, name in (("t", "t"), ("n_below", "below")):
+            out[f"big_{g}_{name}"] = c[f] if c else None
     return out
 
 
@@ -275,23 +288,29 @@ def markdown(rows, runs, n, t_end, seeds) -> str:
              "choice of the preset (b) run; ED unless the engine column says CD.  P(crack): share of seeds with "
              "a spanning crack (two pieces of >= 20 spheres each) before 80 ms at that gap; t, z, below: median "
              "(min-max) time in ms, height in mm (the paper's pile starts at 0-62 mm and falls) and spheres below it; "
+             "big: the same for a crack between two pieces of >= 150 spheres each (about 8 rows: the paper's one "
+             "strong crack splits a large upper from a small lower part, below #371, whose row 18 has 351 "
+             "spheres below it), P, median (min-max) ms and spheres below; "
              "multi: share of seeds with >= 2 cracks open at once (gap 0.1 d); #371 sticks: mean episodes per "
              "run, longest over the runs in ms, share with an episode in 50-65 ms; arch: share of runs whose "
              "max layer pp rises 10-fold over its 20-25 ms level, and the median time (ms) it does; F_side(0): "
              "side-wall normal force over the first 2 ms, in pile weights; v_end: mean v_cm at 0.1 s.", "",
              "| group | point | engine | runs (failed) | P(crack) 0.05 d | t, z, below (0.05 d) | P(crack) 0.1 d | "
-             "t, z, below (0.1 d) | multi | #371 sticks: mean, longest ms, P(50-65 ms) | arch: P, t ms | "
-             "F_side(0) W | v_end m/s |", "|" + "---|" * 13]
+             "t, z, below (0.1 d) | big 0.05 d: P, t, below | big 0.1 d: P, t, below | multi | #371 sticks: mean, longest ms, P(50-65 ms) | arch: P, t ms | "
+             "F_side(0) W | v_end m/s |", "|" + "---|" * 15]
     for r in rows:
         if "p_crack_0.1" not in r:
             lines.append(f"| {r['group']} | {r['point']} | {r['engine'].upper()} | {r['seeds']} ({r['failed']}) | "
-                         + " | ".join(["-"] * 9) + " |")
+                         + " | ".join(["-"] * 11) + " |")
             continue
         cells = []
         for g in ("0.05", "0.1"):
             cells.append(f"{r[f'p_crack_{g}']:.2f}")
             cells.append("-" if not r[f"_t_{g}"] else
                          f"{_rng(r[f'_t_{g}'])}; {_rng(r[f'_z_{g}'])}; {_rng(r[f'_below_{g}'], 1)}")
+        for g in ("0.05", "0.1"):
+            cells.append(f"{r[f'p_big_{g}']:.2f}" + ("" if not r[f"_big_t_{g}"] else
+                         f"; {_rng(r[f'_big_t_{g}'])}; {_rng(r[f'_big_below_{g}'], 1)}"))
         lines.append(
             f"| {r['group']} | {r['point']} | {r['engine'].upper()} | {r['seeds']} ({r['failed']}) | "
             + " | ".join(cells)
