@@ -73,13 +73,17 @@ POINTS = [
     ("wall", "beta0_w = 0", dict(beta0_wall=0.0), {}),
     ("wall", "beta0_w = 0.4", dict(beta0_wall=0.4), {}),
     ("wall", "mu_w = 0.3", dict(mu_wall=0.3), {}),
+    ("wall", "mu_w = 0.6", dict(mu_wall=0.6), {}),
     ("wall", "mu_w = 0.7", dict(mu_wall=0.7), {}),
+    ("wall", "mu_w = 0.8", dict(mu_wall=0.8), {}),
     ("wall", "mu_w = 1.0", dict(mu_wall=1.0), {}),
     ("initial", "v_rms 0.03 m/s", dict(v_rms=0.03), {}),
     ("initial", "v_rms 0.04 m/s", dict(v_rms=0.04), {}),
     ("initial", "v_rms 0.06 m/s", dict(v_rms=0.06), {}),
     ("initial", "v_rms 0.08 m/s", dict(v_rms=0.08), {}),
+    ("initial", "v_rms 0.08 m/s, t_r = 150 ms", dict(v_rms=0.08, t_relax=0.15), {}),
     ("initial", "thermostat off", dict(thermostat=False), {}),
+    ("initial", "thermostat off, t_r = 150 ms", dict(thermostat=False, t_relax=0.15), {}),
     ("initial", "t_r = 20 ms", dict(t_relax=0.02), {}),
     ("initial", "t_r = 300 ms", dict(t_relax=0.3), {}),
     ("initial", "bare lattice (no relaxation)", dict(relaxed=False), {}),
@@ -172,7 +176,7 @@ def _key(label_spec, seed, engine, n, t_end):
     return hashlib.sha256(full.encode()).hexdigest()[:16]
 
 
-def cached_run(group, label, pile, sim, seed, engine, n, t_end, use_cache, log):
+def cached_run(group, label, pile, sim, seed, engine, n, t_end, use_cache, log, run=True):
     law = {k: v for k, v in pile.items() if k in ("beta0_wall", "mu_wall", "eps_wall", "mu", "eps", "beta0")}
     protocol = {k: v for k, v in pile.items() if k not in law}
     spec = dict(pile=protocol, law=law, sim=sim)
@@ -181,6 +185,8 @@ def cached_run(group, label, pile, sim, seed, engine, n, t_end, use_cache, log):
     if use_cache and os.path.exists(path):
         with open(path) as f:
             return json.load(f)
+    if not run:
+        return None
     t0 = time.perf_counter()
     m, seconds = run_one(protocol, law, sim, seed, engine, n, t_end)
     m.update(group=group, point=label, seed=seed, engine=engine, run_seconds=seconds,
@@ -244,6 +250,7 @@ def summarise(runs):
             row["_arch"] = [r["arch_t"] for r in ok]
             row["p_arch"] = float(np.mean([math.isfinite(r["arch_t"]) for r in ok]))
             row["nc_peak_t"] = _med([r["nc_peak_t"] for r in ok])
+            row["_nc"] = [r["nc_peak_t"] for r in ok]
             row["side_force_0"] = float(np.mean([r["side_force_0"] for r in ok]))
             row["v_end"] = float(np.mean([r["v_end"] for r in ok]))
         rows.append(row)
@@ -251,8 +258,8 @@ def summarise(runs):
 
 
 CSV_COLUMNS = ["group", "point", "engine", "seeds", "failed", "p_crack_0.05", "crack_t_0.05", "crack_z_0.05",
-               "crack_below_0.05", "p_crack_0.1", "crack_t_0.1", "crack_z_0.1", "crack_below_0.1", "p_big_0.05", "big_t_0.05", "big_below_0.05", "p_big_0.1",
-               "big_t_0.1", "big_below_0.1", "p_multi_crack",
+               "crack_below_0.05", "p_crack_0.1", "crack_t_0.1", "crack_z_0.1", "crack_below_0.1", "p_big_0.05",
+               "big_t_0.05", "big_below_0.05", "p_big_0.1", "big_t_0.1", "big_below_0.1", "p_multi_crack",
                "sticks_mean", "stick_longest_max", "p_stick_at_arch", "p_arch", "arch_t", "nc_peak_t",
                "side_force_0", "v_end"]
 RUN_COLUMNS = ["group", "point", "engine", "seed", "failed", "crack_0.05_t", "crack_0.05_z", "crack_0.05_below",
@@ -293,15 +300,17 @@ def markdown(rows, runs, n, t_end, seeds) -> str:
              "spheres below it), P, median (min-max) ms and spheres below; "
              "multi: share of seeds with >= 2 cracks open at once (gap 0.1 d); #371 sticks: mean episodes per "
              "run, longest over the runs in ms, share with an episode in 50-65 ms; arch: share of runs whose "
-             "max layer pp rises 10-fold over its 20-25 ms level, and the median time (ms) it does; F_side(0): "
+             "max layer pp rises 10-fold over its 20-25 ms level, and the median time (ms) it does; N_c peak: "
+             "median time of the largest mean collision rate; F_side(0): "
              "side-wall normal force over the first 2 ms, in pile weights; v_end: mean v_cm at 0.1 s.", "",
              "| group | point | engine | runs (failed) | P(crack) 0.05 d | t, z, below (0.05 d) | P(crack) 0.1 d | "
-             "t, z, below (0.1 d) | big 0.05 d: P, t, below | big 0.1 d: P, t, below | multi | #371 sticks: mean, longest ms, P(50-65 ms) | arch: P, t ms | "
-             "F_side(0) W | v_end m/s |", "|" + "---|" * 15]
+             "t, z, below (0.1 d) | big 0.05 d: P, t, below | big 0.1 d: P, t, below | multi | "
+             "#371 sticks: mean, longest ms, P(50-65 ms) | arch: P, t ms | N_c peak ms | "
+             "F_side(0) W | v_end m/s |", "|" + "---|" * 16]
     for r in rows:
         if "p_crack_0.1" not in r:
             lines.append(f"| {r['group']} | {r['point']} | {r['engine'].upper()} | {r['seeds']} ({r['failed']}) | "
-                         + " | ".join(["-"] * 11) + " |")
+                         + " | ".join(["-"] * 12) + " |")
             continue
         cells = []
         for g in ("0.05", "0.1"):
@@ -315,7 +324,7 @@ def markdown(rows, runs, n, t_end, seeds) -> str:
             f"| {r['group']} | {r['point']} | {r['engine'].upper()} | {r['seeds']} ({r['failed']}) | "
             + " | ".join(cells)
             + f" | {r['p_multi_crack']:.2f} | {r['sticks_mean']:.1f}, {r['stick_longest_max'] * 1e3:.0f}, "
-              f"{r['p_stick_at_arch']:.2f} | {r['p_arch']:.2f}, {_rng(r['_arch'])} | "
+              f"{r['p_stick_at_arch']:.2f} | {r['p_arch']:.2f}, {_rng(r['_arch'])} | {_rng(r['_nc'])} | "
               f"{r['side_force_0']:.3f} | {r['v_end']:.3f} |")
     det = [r for r in runs if r["point"] == "preset (b)" and r["engine"] == "ed" and "detector" in r]
     if det:
@@ -346,6 +355,7 @@ def main(argv=None):
     ap.add_argument("--groups", default="preset,initial,tc,wall", help="comma-separated groups to run")
     ap.add_argument("--quick", action="store_true", help="tiny version: 200 spheres, 2 seeds, 3 points, no CD")
     ap.add_argument("--no-cache", action="store_true", help="rerun every fall instead of reading the run cache")
+    ap.add_argument("--cached-only", action="store_true", help="tabulate the cached runs only, run nothing")
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.cd_seeds < 0:
         ap.error("--seeds must be >= 1 and --cd-seeds >= 0")
@@ -364,11 +374,14 @@ def main(argv=None):
     runs = []
     for group, label, pile, sim in points:
         for seed in range(seeds):
-            runs.append(cached_run(group, label, pile, sim, seed, "ed", n, T_END, not args.no_cache, log))
+            runs.append(cached_run(group, label, pile, sim, seed, "ed", n, T_END, not args.no_cache, log,
+                                   not args.cached_only))
     for group, label, pile, sim in POINTS:
         if cd_seeds and (label == "preset (b)" or label in args.cd_point) and not sim:
             for seed in range(cd_seeds):
-                runs.append(cached_run(group, label, pile, sim, seed, "cd", n, T_END, not args.no_cache, log))
+                runs.append(cached_run(group, label, pile, sim, seed, "cd", n, T_END, not args.no_cache, log,
+                                       not args.cached_only))
+    runs = [r for r in runs if r is not None]
     rows = summarise(runs)
     with io.atomic_write(os.path.join(args.out, "crack_runs.csv"), "w") as f:
         f.write(_csv([_flat(r) for r in runs], RUN_COLUMNS))
