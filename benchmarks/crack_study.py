@@ -3,6 +3,7 @@
     python benchmarks/crack_study.py                  # the full study (~20 min on 2 busy cores)
     python benchmarks/crack_study.py --quick          # a tiny version (200 spheres, 2 seeds, 3 points)
     python benchmarks/crack_study.py --out DIR --seeds 12 --cd-seeds 2
+    python benchmarks/crack_study.py --cd-point "mu_w = 0.7" --write-doc   # as in docs/cracks.md
 
 Every point changes one choice of the preset (b) run (``scenes.falling_pile("b")``,
 relaxed pile, bottom removed at t = 0, ED with the TC model tc = 1e-5 s, 0.1 s,
@@ -52,6 +53,12 @@ import time
 import numpy as np
 
 from jaxgran import io, observables as ob, paper, scenes
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from readme_block import check_block, write_block  # noqa: E402
+
+DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "cracks.md")
+BEGIN, END = "<!-- crack-table:begin -->", "<!-- crack-table:end -->"
 
 T_END = 0.1          # s
 T_CRACK = 0.08       # s: cracks counted before this time
@@ -356,9 +363,12 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="tiny version: 200 spheres, 2 seeds, 3 points, no CD")
     ap.add_argument("--no-cache", action="store_true", help="rerun every fall instead of reading the run cache")
     ap.add_argument("--cached-only", action="store_true", help="tabulate the cached runs only, run nothing")
+    ap.add_argument("--write-doc", action="store_true", help="also replace the table block in docs/cracks.md")
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.cd_seeds < 0:
         ap.error("--seeds must be >= 1 and --cd-seeds >= 0")
+    if args.write_doc:   # fail before the runs, not after them
+        check_block(BEGIN, END, DOC)
     groups = set(args.groups.split(","))
     n, seeds, cd_seeds = scenes.PAPER_N, args.seeds, args.cd_seeds
     points = [p for p in POINTS if p[0] in groups]
@@ -390,6 +400,8 @@ def main(argv=None):
     text = markdown(rows, runs, n, T_END, seeds)
     with io.atomic_write(os.path.join(args.out, "crack_table.md"), "w") as f:
         f.write(text)
+    if args.write_doc:
+        write_block(text.split("\n", 2)[2], BEGIN, END, DOC)   # without the title line
     print(text)
     log(f"total {time.perf_counter() - t0:.0f} s")
 
