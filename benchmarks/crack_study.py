@@ -1,6 +1,6 @@
 """Controlled experiments on the choices the paper leaves open, for preset (b)'s crack (issue 17).
 
-    python benchmarks/crack_study.py                  # the full study (~20 min on 2 busy cores)
+    python benchmarks/crack_study.py                  # the full study (~1 h on 2 busy cores, empty cache)
     python benchmarks/crack_study.py --quick          # a tiny version (200 spheres, 2 seeds, 3 points)
     python benchmarks/crack_study.py --out DIR --seeds 12 --cd-seeds 2
     python benchmarks/crack_study.py --cd-point "mu_w = 0.7" --write-doc   # as in docs/cracks.md
