@@ -1,13 +1,45 @@
-"""Test configuration: strict dtype promotion everywhere, float64 on request.
+"""Test configuration: strict dtype promotion everywhere, float64 on request, and one
+persistent compilation cache for the session and its subprocesses.
 
 JAX's precision is a process-wide flag; the ``x64`` fixture turns float64 on for
 one test and back off after it.  ``precision`` runs a test in both.
+
+Compilation is most of the suite's time.  Compiled programs go to JAX's persistent
+cache in pytest's cache directory (``.pytest_cache/d/jax-compilation-cache``;
+``pytest --cache-clear`` empties it, ``-p no:cacheprovider`` uses a temporary one), so
+that a program compiled once is loaded, not recompiled: by the notebooks, the command
+line and the memory probe (subprocesses, which inherit the ``JAX_*`` variables set
+here), by tests that build the same program through another ``jit``, and by the next
+run.  A cache directory the user set (``JAX_COMPILATION_CACHE_DIR``) is kept.
 """
+
+import os
+import shutil
+import tempfile
 
 import jax
 import pytest
 
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+
+def pytest_configure(config):
+    cache_dir = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if not cache_dir:
+        cache = getattr(config, "cache", None)
+        if cache is not None:
+            cache_dir = str(cache.mkdir("jax-compilation-cache"))
+        else:
+            cache_dir = tempfile.mkdtemp(prefix="jaxgran-test-jax-cache-")
+            config.add_cleanup(lambda: shutil.rmtree(cache_dir, ignore_errors=True))
+    # every program is worth keeping: the suite's are compiled under load, where even
+    # small ones take seconds
+    settings = {"JAX_COMPILATION_CACHE_DIR": cache_dir, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+                "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1"}
+    for name, value in settings.items():
+        os.environ[name] = value                          # for subprocesses
+        jax.config.update(name.lower(), int(value) if name.endswith("BYTES") else
+                          float(value) if name.endswith("SECS") else value)
 
 
 @pytest.fixture

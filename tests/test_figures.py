@@ -96,14 +96,25 @@ def test_figure7_gives_the_spin_map_and_the_velocity_change_of_the_last_ms(run, 
                                atol=1e-12)
 
 
-def test_every_figure_says_what_to_record_and_how_often():
-    assert sorted(figures.FIGURES) == list(range(1, 8))
-    for n in figures.FIGURES:
-        assert set(figures.required_records(n)) <= {"states", "impacts", "impulse", "wall_impulse"}
-        assert 0 < figures.required_every(n) <= 1e-2
-    assert "impulse" in figures.required_records(6) and "impacts" in figures.required_records(1)
-    with pytest.raises(ValueError, match="figure number"):
-        figures.required_records(8)
+@pytest.mark.parametrize("bad", [0, 8, 2.0, True, "1"])
+def test_an_unknown_figure_number_is_a_value_error_naming_it(bad):
+    for ask in (figures.required_records, figures.required_every):
+        with pytest.raises(ValueError, match=f"figure number.*{bad!r}"):
+            ask(bad)
+
+
+def test_figure5_draws_the_same_profiles_from_states_recorded_at_its_required_interval(run):
+    # required_every(5) = 10 ms: every tenth frame of the 1 ms records must be enough
+    scene, rec = run
+    k = round(figures.required_every(5) / 1e-3)
+    assert k > 1
+    coarse = {key: rec[key][::k] for key in ("t", "x", "v", "omega")}
+    times = (0.01, 0.02)
+    _, fine = figures.figure5(rec, scene, times)
+    _, thin = figures.figure5(coarse, scene, times)
+    assert set(thin) == set(fine)
+    for key in fine:
+        np.testing.assert_array_equal(thin[key], fine[key], err_msg=key)
 
 
 def test_figures_reject_times_that_are_not_output_times(run):
@@ -118,6 +129,7 @@ def test_figure_records_match_what_the_functions_need(run):
              2: lambda r: figures.figure2(r, scene, 60), 3: lambda r: figures.figure3(r, scene, DIAGONAL),
              4: lambda r: figures.figure4(r, scene, DIAGONAL), 5: lambda r: figures.figure5(r, scene, (0.01,)),
              6: lambda r: figures.figure6(r, scene, (0.01,)), 7: lambda r: figures.figure7(r, scene, (0.01,))}
+    assert set(calls) == set(figures.FIGURES)                    # every figure is checked
     names = {"states": ("t", "x", "v", "omega"), "impacts": ("impacts",), "impulse": ("impulse",),
              "wall_impulse": ("wall_impulse",)}
     for n, call in calls.items():

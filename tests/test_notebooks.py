@@ -1,4 +1,7 @@
-"""Every notebook (jupytext percent .py under notebooks/) runs as a script in smoke mode."""
+"""Every notebook (jupytext percent .py under notebooks/) runs as a script in smoke mode.
+
+No notebook found is a collection error (``empty_parameter_set_mark = fail_at_collect``
+in pyproject.toml), not a silently skipped test."""
 
 import os
 import pathlib
@@ -8,10 +11,6 @@ import sys
 import pytest
 
 NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").glob("*.py"))
-
-
-def test_there_are_notebooks():
-    assert NOTEBOOKS
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
