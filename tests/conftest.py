@@ -2,7 +2,10 @@
 persistent compilation cache for the session and its subprocesses.
 
 JAX's precision is a process-wide flag; the ``x64`` fixture turns float64 on for
-one test and back off after it.  ``precision`` runs a test in both.
+one test and back off after it.  ``precision`` runs a test in both: in float32 (the
+library's default) in the default job, and in float64 too in the slow job
+(``pytest -m slow``), since each precision is a program of its own to compile and
+run.  The default job still runs float64 through the tests that ask for ``x64``.
 
 Compilation is most of the suite's time.  Compiled programs go to JAX's persistent
 cache in pytest's cache directory (``.pytest_cache/d/jax-compilation-cache``;
@@ -49,7 +52,7 @@ def x64():
     jax.config.update("jax_enable_x64", False)
 
 
-@pytest.fixture(params=["float32", "float64"])
+@pytest.fixture(params=["float32", pytest.param("float64", marks=pytest.mark.slow)])
 def precision(request):
     jax.config.update("jax_enable_x64", request.param == "float64")
     yield request.param

@@ -72,8 +72,20 @@ def test_python_m_jaxgran_runs_the_command_line():
     assert "usage: jaxgran" in r.stdout and "--t-end" in r.stdout
 
 
-def test_demo_with_accelerate_runs_accelerated_sweeps_and_says_so(tmp_path, capsys):
+def test_demo_with_accelerate_gives_the_solver_accelerated_sweeps_and_says_so(tmp_path, capsys, monkeypatch):
+    # the accelerated sweeps themselves are tested in test_accelerate: here the run goes on with
+    # plain sweeps, the program the plain demo above compiled
+    import jaxgran
+
+    solvers, real = [], jaxgran.simulate
+
+    def spy(scene, params, state, solver, *args, **kw):
+        solvers.append(solver)
+        return real(scene, params, state, solver.replace(accelerate=False), *args, **kw)
+
+    monkeypatch.setattr(jaxgran, "simulate", spy)
     out = tmp_path / "demo-acc"
     assert cli.main(["demo", "--n", "40", "--t-end", "0.002", "--accelerate", "--out", str(out), "--quiet"]) == 0
+    assert [s.accelerate for s in solvers] == [True]
     _, _, meta = io.load_run(out / "demo.npz")
     assert meta["accelerate"] is True
