@@ -2,6 +2,7 @@
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -9,6 +10,8 @@ import jaxgran as jg
 from jaxgran._contacts import allocate, build
 
 R, M = 5e-4, 1e-3
+# one compiled program per capacity, as simulate builds it (op by op it is ~120 small ones)
+build_jit = jax.jit(build, static_argnums=(2, 3, 4, 5, 6, 7))
 
 
 def packing(n=300, seed=0):
@@ -51,7 +54,7 @@ def test_each_colour_is_a_matching():
 
 def test_too_small_buffers_raise_their_overflow_bits():
     x, r = packing()
-    cache = build(jnp.array(x), jnp.array(r), 0, 2e-4, 2, 1, 2, 8)
+    cache = build_jit(jnp.array(x), jnp.array(r), 0, 2e-4, 2, 1, 2, 8)
     bits = int(cache.overflow)
     assert bits & jg.OVERFLOW_CELL and bits & jg.OVERFLOW_NEIGHBORS and bits & jg.OVERFLOW_COLORS
 
@@ -93,7 +96,7 @@ def test_warm_start_carries_lasting_impulses_across_a_rebuild():
     for _ in range(300):
         state, _ = jg.step(scene, jg.Params(eps=0.5), state, solver)
     old = state.contacts
-    rebuilt = build(state.x, scene.radius, 1, old.skin, old.max_neighbors, old.max_per_cell,
+    rebuilt = build_jit(state.x, scene.radius, 1, old.skin, old.max_neighbors, old.max_per_cell,
                     old.max_colors, old.color_rounds, old=old)
     weight = M * 9.81 * 1e-5                      # impulse of one sphere's weight over a step
     assert np.isclose(float(np.max(np.asarray(old.pn))), weight, rtol=1e-2)
