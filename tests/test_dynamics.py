@@ -2,6 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxgran as jg
 
@@ -74,7 +75,10 @@ def test_sliding_spinning_sphere_reaches_the_rolling_velocity(precision):
     np.testing.assert_allclose(-float(fin.omega[0]) * R, v_roll, rtol=0.01)   # rolling, no slip
 
 
+@pytest.mark.slow
 def test_static_hexagonal_pile_between_walls_stays_at_rest():
+    # 10,000 steps of 488 spheres; the default job's twin is the hard case lattice_delta_0
+    # (200 touching spheres filling a 20 d box stay put for 0.02 s)
     d = 2 * R
     x = hex_rows(20, 25, d)                               # 488 touching spheres
     n = len(x)
