@@ -7,6 +7,11 @@ import numpy as np
 import jaxgran
 from jaxgran._law import contact_impulse, inv_masses
 
+# the loops below call these hundreds of times: compiled once, not dispatched op by op
+# (the op-by-op path is what test_separating_pair_... and the gradient test call)
+collision = jax.jit(jaxgran.collision)
+contact_impulse_jit = jax.jit(contact_impulse)
+
 
 def paper_collision(n, v1, w1, v2, w2, r1, r2, m1, m2, eps, mu, beta0):
     """Eqs. (1)-(3) written out in 3D vectors, for solid spheres (2/7, 7/2)."""
@@ -58,8 +63,8 @@ def test_collision_matches_independent_eqs_1_to_3_in_both_regimes(x64):
     regimes = set()
     for case in random_cases(rng, 400):
         n, v1, w1, v2, w2, r1, r2, m1, m2, eps, mu, beta0 = case
-        got = jaxgran.collision(jnp.array(n), jnp.array(v1), w1, jnp.array(v2), w2, r1, r2, m1, m2,
-                                eps, mu, beta0)
+        got = collision(jnp.array(n), jnp.array(v1), w1, jnp.array(v2), w2, r1, r2, m1, m2,
+                        eps, mu, beta0)
         ref = paper_collision(*case)
         for g, r in zip(got, ref):
             scale = max(np.max(np.abs(r)), 1e-30)
@@ -80,7 +85,7 @@ def test_collision_conserves_momentum_and_angular_momentum(x64):
         if np.isinf(m2):
             continue
         x1, x2 = np.zeros(2), -(r1 + r2) * n            # touching, n from 2 to 1
-        a1, b1, a2, b2 = (np.asarray(o) for o in jaxgran.collision(
+        a1, b1, a2, b2 = (np.asarray(o) for o in collision(
             jnp.array(n), jnp.array(v1), w1, jnp.array(v2), w2, r1, r2, m1, m2, eps, mu, beta0))
         p0, p1 = m1 * v1 + m2 * v2, m1 * a1 + m2 * a2
         np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-13 * np.abs(p0).max() + 1e-18)
@@ -95,7 +100,7 @@ def test_collision_never_increases_energy(x64):
     rng = np.random.default_rng(3)
     for case in random_cases(rng, 300):
         n, v1, w1, v2, w2, r1, r2, m1, m2, eps, mu, beta0 = case
-        a1, b1, a2, b2 = (np.asarray(o) for o in jaxgran.collision(
+        a1, b1, a2, b2 = (np.asarray(o) for o in collision(
             jnp.array(n), jnp.array(v1), w1, jnp.array(v2), w2, r1, r2, m1, m2, eps, mu, beta0))
         E = lambda va, wa, vb, wb: (0.5 * m1 * va @ va + 0.2 * m1 * r1 ** 2 * wa ** 2
                                     + (0 if np.isinf(m2) else 0.5 * m2 * vb @ vb + 0.2 * m2 * r2 ** 2 * wb ** 2))
@@ -129,9 +134,9 @@ def test_collision_vmaps_over_a_batch_of_cases(x64):
     rng = np.random.default_rng(4)
     cases = list(random_cases(rng, 16))
     cols = [jnp.array(np.array([c[k] for c in cases])) for k in range(12)]
-    batched = jax.vmap(jaxgran.collision)(*cols)
+    batched = jax.jit(jax.vmap(jaxgran.collision))(*cols)
     for j, case in enumerate(cases):
-        one = jaxgran.collision(*(jnp.array(c) for c in case))
+        one = collision(*(jnp.array(c) for c in case))
         for b, o in zip(batched, one):
             np.testing.assert_allclose(np.asarray(b)[j], np.asarray(o), rtol=1e-14, atol=1e-300)
 
@@ -146,7 +151,7 @@ def test_contact_impulse_of_one_contact_equals_collision(x64):
             continue
         ut = (v1 - v2) @ t - (r1 * w1 + r2 * w2)
         wn, wt = inv_masses(m1, m2, 0.4)
-        pn, pt = contact_impulse(un, ut, 0.0, 0.0, -eps * un, -beta0 * ut, wn, wt, mu)
+        pn, pt = contact_impulse_jit(un, ut, 0.0, 0.0, -eps * un, -beta0 * ut, wn, wt, mu)
         ref = paper_collision(*case)
         dP = np.asarray(pn) * n + np.asarray(pt) * t
         np.testing.assert_allclose((v1 + dP / m1), ref[0], rtol=1e-12, atol=1e-12 * np.abs(ref[0]).max())

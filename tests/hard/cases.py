@@ -127,8 +127,10 @@ def run(case: Case) -> Result:
 def _run(case: Case) -> Result:
     scene, params, state = case.build()
     if case.engine == "cd":
+        # one chunk for the whole run: a remainder chunk would be a second program to compile
+        n_steps = round(case.t_end / case.solver.dt)
         final, rec = jg.simulate(scene, params, state, case.solver, case.t_end, record=case.record,
-                                 every=case.every)
+                                 every=case.every, chunk_steps=max(2000, n_steps))
     else:
         import jaxgran.ed as ed
         final, rec = ed.simulate(scene, params, state, case.t_end, record=case.record, every=case.every,
