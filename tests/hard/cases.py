@@ -472,8 +472,11 @@ CASES = {c.name: c for c in [
          pair_in_a_box([5 * D, R], [5 * D, R]), 0.02, 1e-3, overlap_tol=1.0 + 1e-6, energy_tol=1.0,
          expect=expect_separated),
     # size and mass disparity
+    # 32 colours: the landing needs more than the 16 sized from the start, and a regrowth
+    # would compile the run again
     Case("radius_1_10", "a sphere 10x larger (1000x heavier) lands on small ones and is held",
-         big_on_small(10.0), 0.03, 1e-3, overlap_tol=0.05, expect=expect_contained),
+         big_on_small(10.0), 0.03, 1e-3, solver=CD.replace(max_colors=32), overlap_tol=0.05,
+         expect=expect_contained),
     Case("mass_1_1000", "a 1000x heavier sphere on top of the resting pile is held",
          heavy_on_top(1000.0), REST, 2e-4, overlap_tol=0.05, expect=expect_contained),
     # tall piles need the accelerated sweeps: plain ones spread the weight like diffusion

@@ -1,24 +1,36 @@
 """Bad geometry: initial overlaps, exact wall contact, spheres outside the walls, coincident centres."""
 
+import dataclasses
+
 import pytest
 
 import jaxgran as jg
 from cases import CASES, CD, D, assert_case, pair_in_a_box, run
 
 
-def test_ten_percent_overlaps_are_removed_with_a_small_kinetic_energy_gain(precision):
-    assert_case(run(CASES["overlap_10pct"]))
+# 0.02 s of the squeezed pile took 456 s under load 5-14, five times any other 200-sphere case:
+# the default job runs its first 5 ms (its overlaps are below 0.02 d by 0.4 ms), the slow job all
+@pytest.fixture(params=[pytest.param(5e-3, id="5ms"), pytest.param(None, id="20ms", marks=pytest.mark.slow)])
+def squeezed(request):
+    def case(name):
+        c = CASES[name]
+        return c if request.param is None else dataclasses.replace(c, t_end=request.param)
+    return case
 
 
-def test_ten_percent_overlaps_are_gone_at_the_end(precision):
-    assert_case(run(CASES["overlap_10pct_gone"]))
+def test_ten_percent_overlaps_are_removed_with_a_small_kinetic_energy_gain(precision, squeezed):
+    assert_case(run(squeezed("overlap_10pct")))
+
+
+def test_ten_percent_overlaps_are_gone_at_the_end(precision, squeezed):
+    assert_case(run(squeezed("overlap_10pct_gone")))
 
 
 @pytest.mark.xfail(strict=True, reason="finding: in the first 7 steps (0.07 ms) the overlaps of the squeezed pile "
                    "grow from 0.10 d to 0.21 d before they shrink (below 0.02 d by 0.4 ms): 20 cold sweeps of the "
                    "split impulse cannot spread the whole block's dilation in one step")
-def test_ten_percent_overlaps_never_grow_while_they_are_removed(precision):
-    assert_case(run(CASES["overlap_10pct_no_growth"]))
+def test_ten_percent_overlaps_never_grow_while_they_are_removed(precision, squeezed):
+    assert_case(run(squeezed("overlap_10pct_no_growth")))
 
 
 def test_sphere_exactly_touching_floor_and_wall_stays_put(precision):
