@@ -8,8 +8,8 @@ import jaxgran as jg
 from cases import CASES, CD, D, assert_case, pair_in_a_box, run
 
 
-# 0.02 s of the squeezed pile took 456 s under load 5-14, five times any other 200-sphere case:
-# the default job runs its first 5 ms (its overlaps are below 0.02 d by 0.4 ms), the slow job all
+# the squeezed pile's removal of overlaps is over early (below 0.02 d by 0.4 ms): the default job
+# runs its first 5 ms, the slow job all 20 ms (which took 456 s in one session under load 5-14)
 @pytest.fixture(params=[pytest.param(5e-3, id="5ms"), pytest.param(None, id="20ms", marks=pytest.mark.slow)])
 def squeezed(request):
     def case(name):
