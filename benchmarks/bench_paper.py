@@ -1,0 +1,211 @@
+"""What a CD run of the paper's scene costs, against the event-driven engine and
+against itself run one member at a time -- all in one process.
+
+    python benchmarks/bench_paper.py [--quick] [--x64] [--write-readme]
+
+1. the paper's fall (preset b, relaxed pile, 0.1 s) at dt = 2e-5 s, 20 sweeps:
+   wall time with compilation apart, and ``jaxgran.ed.simulate`` on the same
+   state; the work (contacts per colour, capacity) per chunk;
+2. ``jax.vmap`` of ``rollout`` over B (mu, eps) sets against the same runs one
+   after another (throughput ratio), and whether the members equal their single
+   runs;
+3. ``jax.grad`` of a scalar of a rollout against the forward run, and the
+   compiled temporary memory of the gradient for 10^2, 10^3, 10^4 steps;
+4. ``tol`` that leaves about 3 sweeps per step under a cap of 100, against a fixed
+   3-sweep step;
+5. the settled pile's sweep against a sequential numba Gauss-Seidel
+   (``bench_step.py``).
+``--write-readme`` writes the table into ``benchmarks/README.md`` (between
+``<!-- bench_paper:begin -->`` and ``<!-- bench_paper:end -->``).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxgran as jg  # noqa: E402
+import jaxgran.ed  # noqa: E402
+from jaxgran.scenes import falling_pile  # noqa: E402
+
+from harness import setup  # noqa: E402
+
+ROWS = []
+
+
+def row(what, value, note=""):
+    ROWS.append((what, value, note))
+    print(f"  {what}: {value}  {note}", flush=True)
+
+
+def timed(f, *a, repeat=1, **kw):
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = f(*a, **kw)
+        jax.block_until_ready(out)
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def fall(args):
+    print("\n1. the paper's fall (preset b, relaxed pile)")
+    t_end = 0.02 if args.quick else 0.1
+    scene, params, state = falling_pile("b")
+    solver = jg.Solver(dt=2e-5, sweeps=20)
+    t_ed, (fin_ed, rec_ed) = timed(jg.ed.simulate, scene, params, state, t_end, record=("states",), repeat=2)
+    v_ed = float(np.mean(np.asarray(fin_ed.v)[:, 1]))
+    # a first run compiles (and sizes the buffers); the second is timed warm
+    t0 = time.perf_counter()
+    jg.simulate(scene, params, state, solver, t_end, record=("states",))
+    first = time.perf_counter() - t0
+    t_cd, (fin, rec) = timed(jg.simulate, scene, params, state, solver, t_end, record=("states",))
+    v_cd = float(np.mean(np.asarray(fin.v)[:, 1]))
+    info = rec["info"]
+    row(f"fall {t_end} s, ED", f"{t_ed:.2f} s", f"v_cm {v_ed:.3f} m/s")
+    row(f"fall {t_end} s, CD dt 2e-5 20 sweeps", f"{t_cd:.2f} s",
+        f"v_cm {v_cd:.3f} m/s; first call {first:.1f} s (compilation {first - t_cd:.1f} s)")
+    row("CD / ED time", f"{t_cd / t_ed:.1f}x", "goal <= 10x, stretch <= 3x")
+    n_slots = int(fin.contacts.partner.size) + len(scene.walls.present()) * scene.n
+    row("CD work per sweep", f"{n_slots} slots", f"contacts carrying an impulse at the end: see info; "
+        f"mean sweeps {info['mean_sweeps']:.1f}")
+    tol_solver = solver.replace(tol=1e-5, sweeps=20)
+    jg.simulate(scene, params, state, tol_solver, t_end, record=())
+    t_tol, (fin_t, rec_t) = timed(jg.simulate, scene, params, state, tol_solver, t_end, record=("states",))
+    row(f"fall, CD tol {tol_solver.tol:.1e} m/s cap 20", f"{t_tol:.2f} s",
+        f"{rec_t['info']['mean_sweeps']:.1f} sweeps/step; v_cm {float(np.mean(np.asarray(fin_t.v)[:, 1])):.3f}; "
+        f"{t_tol / t_ed:.1f}x ED")
+
+
+def batch(args):
+    print("\n2. vmap over (mu, eps) against a loop")
+    scene, params, state = falling_pile("b")
+    solver = jg.Solver(dt=2e-5, sweeps=20)
+    n_steps = 50 if args.quick else 200
+    for b in ((4,) if args.quick else (16, 64)):
+        mus = jnp.linspace(0.1, 0.9, b)
+        epss = jnp.linspace(0.8, 0.98, b)
+        dtype = jnp.asarray(state.x).dtype
+        batch_params = jg.Params(eps=epss.astype(dtype), mu=mus.astype(dtype), beta0=jnp.full(b, 0.2, dtype))
+        states = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(a), (b,) + jnp.shape(a)), state)
+        states = jg.init_contacts(scene, states, solver)
+        one = jax.tree_util.tree_map(lambda a: a[0], states)
+        run = jax.jit(lambda p, s: jg.rollout(scene, p, s, solver, n_steps)[0].x)
+        vrun = jax.jit(jax.vmap(lambda p, s: jg.rollout(scene, p, s, solver, n_steps)[0].x))
+        members = [jax.tree_util.tree_map(lambda a: a[i], batch_params) for i in range(b)]
+        run(members[0], one).block_until_ready()
+        vrun(batch_params, states).block_until_ready()
+        t_loop, singles = timed(lambda: [run(m, one) for m in members])
+        t_vmap, xs = timed(vrun, batch_params, states)
+        same = max(float(jnp.max(jnp.abs(xs[i] - singles[i]))) for i in range(b))
+        row(f"vmap B={b}, {n_steps} steps", f"{t_loop / t_vmap:.2f}x the loop's throughput",
+            f"loop {t_loop:.2f} s, vmap {t_vmap:.2f} s; members vs single runs: max |dx| = {same:.1e} m")
+
+
+def grad(args):
+    print("\n3. grad through a rollout")
+    scene, params, state = falling_pile("b", n=400)
+    solver = jg.Solver(dt=2e-5, sweeps=20)
+    state = jg.init_contacts(scene, state, solver)
+    n_steps = 100 if args.quick else 1000
+    dtype = jnp.asarray(state.x).dtype
+    p0 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params)
+
+    def loss(mu_wall, n, every):
+        fin, _, _ = jg.rollout(scene, p0.replace(mu_wall=mu_wall), state, solver, n, every=every)
+        return jnp.mean(fin.x[:, 1])
+
+    fwd = jax.jit(lambda m: loss(m, n_steps, 50))
+    g = jax.jit(jax.grad(lambda m: loss(m, n_steps, 50)))
+    fwd(p0.mu_wall).block_until_ready()
+    g(p0.mu_wall).block_until_ready()
+    t_f, _ = timed(fwd, p0.mu_wall, repeat=2)
+    t_g, dg = timed(g, p0.mu_wall, repeat=2)
+    row(f"grad / forward, {n_steps} steps (N = 400)", f"{t_g / t_f:.2f}x", f"forward {t_f:.2f} s, grad {t_g:.2f} s")
+    for n in ((100, 1000) if args.quick else (100, 1000, 10000)):
+        every = max(1, int(round(np.sqrt(n))))
+        while n % every:
+            every -= 1
+        comp = jax.jit(jax.grad(lambda m: loss(m, n, every))).lower(p0.mu_wall).compile()
+        mem = comp.memory_analysis()
+        temp = getattr(mem, "temp_size_in_bytes", float("nan")) / 2**20
+        row(f"grad memory, {n} steps", f"{temp:.1f} MiB temporaries (compiled)", f"checkpointed intervals of {every} steps")
+
+
+def tol(args):
+    print("\n4. tol against a fixed number of sweeps")
+    scene, params, state = falling_pile("b")
+    st = jg.init_contacts(scene, state, jg.Solver(dt=2e-5))
+    n_steps = 100 if args.quick else 500
+    fixed = jg.Solver(dt=2e-5, sweeps=3)
+    dtype = jnp.asarray(state.x).dtype
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params)
+    # a tolerance that leaves about 3 sweeps on average under a cap of 100
+    best = None
+    for t in (1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6):
+        sv = jg.Solver(dt=2e-5, sweeps=100, tol=t)
+        _, _, info = jax.jit(lambda s: jg.rollout(scene, p, s, sv, n_steps))(st)
+        m = float(info["mean_sweeps"])
+        if best is None or abs(m - 3) < abs(best[1] - 3):
+            best = (sv, m)
+    sv, m = best
+    f_fixed = jax.jit(lambda s: jg.rollout(scene, p, s, fixed, n_steps)[0].x)
+    f_tol = jax.jit(lambda s: jg.rollout(scene, p, s, sv, n_steps)[0].x)
+    f_fixed(st).block_until_ready()
+    f_tol(st).block_until_ready()
+    t_fixed, _ = timed(f_fixed, st, repeat=3)
+    t_tol, _ = timed(f_tol, st, repeat=3)
+    row(f"tol {sv.tol:.0e} m/s (cap 100, {m:.1f} sweeps/step) / fixed 3 sweeps", f"{t_tol / t_fixed:.2f}x",
+        "goal <= 1.5x")
+
+
+def settled(args):
+    print("\n5. the settled pile's sweep against sequential numba (bench_step.py)")
+    import subprocess
+    cmd = [sys.executable, os.path.join(os.path.dirname(__file__), "bench_step.py")] + (["--quick"] if args.quick else [])
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    for ln in out.stdout.splitlines():
+        if "JAX/numba" in ln:
+            ratio = ln.split("JAX/numba =")[1].split()[0]
+            row("settled pile: JAX sweep / sequential numba GS (contact updates per second)", ratio,
+                "bench_step.py; goal of issue 2: >= 0.5")
+    if out.returncode:
+        print(out.stderr[-2000:])
+
+
+def write_readme():
+    path = os.path.join(os.path.dirname(__file__), "README.md")
+    text = open(path).read()
+    begin, end = "<!-- bench_paper:begin -->", "<!-- bench_paper:end -->"
+    table = "\n".join(["| what | measured | note |", "|---|---|---|"] +
+                      [f"| {a} | {b} | {c} |" for a, b, c in ROWS])
+    block = f"{begin}\n{table}\n\nGenerated by `python benchmarks/bench_paper.py --write-readme`.\n{end}"
+    if begin in text:
+        text = text[:text.index(begin)] + block + text[text.index(end) + len(end):]
+    else:
+        text = text + "\n\n## The paper's scene: CD against ED, batches, gradients, tol\n\n" + block + "\n"
+    from jaxgran.io import atomic_write
+    with atomic_write(path, "w") as f:
+        f.write(text)
+
+
+def main():
+    args = setup(__doc__.splitlines()[0], lambda ap: (
+        ap.add_argument("--write-readme", action="store_true"),
+        ap.add_argument("--only", default="fall,batch,grad,tol,settled")))
+    parts = {"fall": fall, "batch": batch, "grad": grad, "tol": tol, "settled": settled}
+    for name in args.only.split(","):
+        parts[name](args)
+    if args.write_readme:
+        write_readme()
+
+
+if __name__ == "__main__":
+    main()
