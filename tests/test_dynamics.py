@@ -2,6 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxgran as jg
 
@@ -74,7 +75,10 @@ def test_sliding_spinning_sphere_reaches_the_rolling_velocity(precision):
     np.testing.assert_allclose(-float(fin.omega[0]) * R, v_roll, rtol=0.01)   # rolling, no slip
 
 
+@pytest.mark.slow
 def test_static_hexagonal_pile_between_walls_stays_at_rest():
+    # 10,000 steps of 488 spheres; the default job's twin is the hard case lattice_delta_0
+    # (200 touching spheres filling a 20 d box stay put for 0.02 s)
     d = 2 * R
     x = hex_rows(20, 25, d)                               # 488 touching spheres
     n = len(x)
@@ -101,8 +105,12 @@ def test_elastic_frictionless_gas_in_a_closed_box_keeps_its_energy():
     scene = jg.Scene(radius=jnp.full(n, R), mass=jnp.full(n, M),
                      walls=jg.Walls(left=0.0, right=width, bottom=0.0, top=height), gravity=(0.0, 0.0))
     state = jg.State(jnp.array(x), jnp.array(v), jnp.zeros(n))
-    fin, rec = jg.simulate(scene, jg.Params(eps=1.0, mu=0.0), state, jg.Solver(dt=1e-5, sweeps=5), 0.1,
+    # roomy fixed buffers: sized from the initial lattice the gas regrows them three times, and
+    # every regrowth is a program to compile (regrowth is test_contacts' subject)
+    solver = jg.Solver(dt=1e-5, sweeps=5, max_neighbors=12, max_per_cell=8, max_colors=16)
+    fin, rec = jg.simulate(scene, jg.Params(eps=1.0, mu=0.0), state, solver, 0.1,
                            record=("states", "impacts"), every=0.01)
+    assert rec["info"]["regrowths"] == 0
     e = 0.5 * M * np.sum(rec["v"] ** 2, axis=(1, 2))
     assert rec["impacts"].sum() > 10 * n                  # a real gas: many collisions
     np.testing.assert_allclose(e, e[0], rtol=0.01)

@@ -1,5 +1,8 @@
 """Every notebook (jupytext percent .py under notebooks/) runs as a script in smoke mode,
-and its committed .ipynb is the .py's cells with no outputs."""
+and its committed .ipynb is the .py's cells with no outputs.
+
+No notebook found is a collection error (``empty_parameter_set_mark = fail_at_collect``
+in pyproject.toml), not a silently skipped test."""
 
 import json
 import os
