@@ -7,14 +7,16 @@ Precision: float32 by default; float64 when the user enables ``jax_enable_x64``
 
 from ._contacts import (ContactCache, OVERFLOW_CELL, OVERFLOW_COLORS, OVERFLOW_DOMAIN,
                         OVERFLOW_NEIGHBORS, OVERFLOW_SKIN, describe_overflow)
+from ._accuracy import OVERLAP_WARN, AccuracyWarning
 from ._law import collision
 from ._record import RECORDABLE
 from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout, simulate, step
 from ._types import Params, Scene, Solver, State, Walls
+from ._validate import check
 
 __all__ = [
     "collision", "Params", "Scene", "Solver", "State", "Walls",
-    "step", "rollout", "simulate", "init_contacts", "friction_on",
+    "step", "rollout", "simulate", "init_contacts", "friction_on", "check", "AccuracyWarning", "OVERLAP_WARN",
     "ContactCache", "ContactOverflowError", "RECORDABLE", "describe_overflow",
     "OVERFLOW_CELL", "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
 ]

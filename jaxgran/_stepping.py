@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import sys
 import time
 from typing import Any
 
@@ -17,11 +16,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _contacts
+from . import _progress
+from ._accuracy import warn_if_inaccurate
 from ._contacts import ContactCache, allocate, build, needs_rebuild, describe_overflow
 from ._record import RECORDABLE, accumulate, empty_bins, step_observables
 from ._solver import compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum, wall_contacts
 from ._types import Params, Scene, Solver, State
-from ._validate import check_all, check_t_end, is_concrete
+from ._validate import check_t_end, is_concrete, prepare
 
 __all__ = ["step", "rollout", "simulate", "init_contacts", "friction_on", "ContactOverflowError"]
 
@@ -48,6 +49,7 @@ def init_contacts(scene: Scene, state: State, solver: Solver) -> State:
     A batched state (``x`` of shape (B, N, 2), for ``jax.vmap``) gets one cache
     per member, all with the largest capacities over the batch, stacked.
     """
+    scene, _, state = prepare(scene, None, state, solver, batched=True)
     n_walls = len(scene.walls.present())
     if np.ndim(state.x) == 2:
         return state.replace(contacts=allocate(state.x, scene.radius, n_walls, solver, v=state.v))
@@ -163,12 +165,6 @@ def _apply(c, pn, pt, mass, radius, q):
     return dv, dw
 
 
-def _check(scene, params, state, solver):
-    if not isinstance(solver, Solver):
-        raise TypeError(f"solver must be a jaxgran.Solver, got {type(solver).__name__}")
-    check_all(scene, params, state)
-
-
 def step(scene: Scene, params: Params, state: State, solver: Solver):
     """Advance ``state`` by one step of ``solver.dt``; returns (state, info).
 
@@ -178,10 +174,11 @@ def step(scene: Scene, params: Params, state: State, solver: Solver):
     ``overflow`` (bit mask of ``jaxgran.OVERFLOW_*``; nonzero means contacts may
     have been missed: redo the step with a larger cache), ``rebuilt``.
     If ``state.contacts`` is None it is allocated (concrete values only).
-    Composes with ``jit`` (``solver`` static) and ``vmap``.
+    Composes with ``jit`` (``solver`` static) and ``vmap``.  Concrete inputs
+    are checked as ``jaxgran.check`` does; under a trace only types and shapes
+    are (not values: NaN, ranges, walls) -- ``jaxgran.check`` returns those.
     """
-    if is_concrete((scene, params, state)):
-        _check(scene, params, state, solver)
+    scene, params, state = prepare(scene, params, state, solver)
     state = _ensure_cache(scene, state, solver)
     new_state, info, _ = _step_jit(scene, params, state, solver, friction_on(solver, params), ())
     return new_state, info
@@ -228,7 +225,11 @@ def rollout(scene: Scene, params: Params, state: State, solver: Solver, n_steps:
     ``simulate``).  ``checkpoint`` rematerialises each recording interval in the
     backward pass, so gradient memory grows with the number of intervals, not
     steps.  Static: ``solver``, ``n_steps``, ``record``, ``every``.
+    Concrete inputs are checked as ``jaxgran.check`` does; under ``jit``/
+    ``vmap``/``grad`` only types and shapes are (not values: NaN, ranges,
+    particles outside the walls) -- call ``jaxgran.check`` for those.
     """
+    scene, params, state = prepare(scene, params, state, solver)
     record = _normalise_record(record)
     every = n_steps if every is None else every
     if n_steps % every:
@@ -271,26 +272,6 @@ def _normalise_record(record):
 _rollout_jit = jax.jit(rollout, static_argnames=("solver", "n_steps", "record", "every", "checkpoint"))
 
 
-class _Progress:
-    """A minimal text progress bar on stderr (no dependency)."""
-
-    def __init__(self, total, enabled):
-        self.total, self.enabled, self.t0, self.done = total, enabled, time.time(), 0
-
-    def update(self, k):
-        self.done += k
-        if not self.enabled:
-            return
-        frac = self.done / max(self.total, 1)
-        bar = "#" * int(30 * frac)
-        el = time.time() - self.t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {el:6.1f}s elapsed, {eta:6.1f}s left")
-        sys.stderr.flush()
-        if self.done >= self.total:
-            sys.stderr.write("\n")
-
-
 def _clock(t0: float, dt: float):
     """simulate's clock, in float64 on the host: t(k) after k steps from t0.
 
@@ -308,7 +289,7 @@ def _clock(t0: float, dt: float):
 
 def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: float, *,
              record=("states",), every: float | None = None, progress: bool | None = None,
-             chunk_steps: int = 2000, max_regrow: int = 6,
+             chunk_steps: int | None = None, max_regrow: int = 6,
              checkpoint=None, checkpoint_every: float = 600.0):
     """Run the contact-dynamics solver from ``state.t`` to ``t_end``.
 
@@ -323,9 +304,16 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
           interval (K, 4, 2), walls ordered left, right, bottom, top.
       every: recording interval in s, a multiple of ``solver.dt`` (None: one
         interval, the whole run).  Bins cover [t0 + k every, t0 + (k+1) every).
-      progress: show a progress bar on stderr (None: for runs longer than 20
-        chunks).
-      chunk_steps: steps per compiled chunk (rounded to whole intervals); after
+      progress: a progress bar with the ETA (``tqdm.auto``: a widget in Jupyter,
+        stderr elsewhere), advanced after each chunk; True: from the start,
+        None: once the run has taken 2 s, False: none.  It moves once per
+        chunk, and a chunk holds whole recording intervals: with ``every=None``
+        the run is one interval, so set ``every`` for a moving bar.
+      chunk_steps: steps per compiled chunk (rounded to whole intervals).  None:
+        sized so that a chunk takes about a second: it starts at
+        min(2000, 512000 / N) steps and, timed on its second chunk, changes at
+        most once by a power of two (each new length compiles once; results are
+        bit-identical whatever the chunking).  After
         each chunk the overflow bits are checked and, on overflow, the chunk is
         redone from its start with larger buffers (up to ``max_regrow`` times).
         At each chunk's start, if the fastest particle would need a skin above
@@ -339,6 +327,13 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         version, the dtype).  ``load_checkpoint`` and ``simulate`` to the same
         ``t_end`` finish the run.  The checkpoint holds no records: the resumed
         run records from the checkpoint's time on.
+
+    Warns ``jaxgran.AccuracyWarning`` once, with the fix, when the run's largest
+    overlap exceeded ``jaxgran.OVERLAP_WARN`` (0.05) of the smallest diameter,
+    or when sub-steps or regrowths were needed.
+
+    Concrete inputs are checked (see ``jaxgran.check``); ints and lists are
+    converted to the float dtype of ``state.x``.
 
     Returns (final_state, records): records is a dict of NumPy arrays, with
     ``t`` and ``t_bins`` and the requested fields, plus ``info`` (worst
@@ -359,7 +354,7 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
     resumed run from t1, so the two differ (``records['info']['regrowths']``
     says whether it happened).
     """
-    _check(scene, params, state, solver)
+    scene, params, state = prepare(scene, params, state, solver)
     check_t_end(state, t_end)
     record = _normalise_record(record)
     t0 = float(state.t)
@@ -388,19 +383,17 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params)
     state = state.replace(t=jnp.asarray(state.t, dtype))
     n_int = n_steps // k_every if n_steps else 0
-    per_chunk = max(1, chunk_steps // k_every)
-    if progress is None:
-        progress = n_steps > 20 * chunk_steps
+    pacer = _pacer(chunk_steps, k_every, len(np.asarray(scene.radius)))
     if checkpoint is not None:
         checkpoint = _checkpointer(checkpoint, checkpoint_every, clock, k_every, float(t_end), solver.dt, dtype)
-    bar = _Progress(n_int, progress)
+    bar = _progress.bar(n_steps, progress, desc="jaxgran.simulate", unit="step")
     chunks, regrow, done, sweeps_done = [], 0, 0, 0.0
     start_state = state
     worst_overlap, worst_res = 0.0, 0.0
     n_walls = len(scene.walls.present())
     subs, most_subs, sub_steps, floor = 1, 1, 0, 1
     while done < n_int:
-        k = min(per_chunk, n_int - done)
+        k = min(pacer.size, n_int - done)
         # a particle fast enough to need a skin above one radius is met by sub-steps,
         # not by a skin that would put the whole pile into every neighbour list
         m = max(floor, _substeps(start_state.v, scene.radius, solver.dt))
@@ -410,6 +403,7 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
                 start_state.x, scene.radius, n_walls, solver.replace(dt=solver.dt / m), v=start_state.v))
         most_subs = max(most_subs, subs)
         sub = solver if subs == 1 else solver.replace(dt=solver.dt / subs)
+        pacer.start()
         st, rec, info = _rollout_jit(scene, params, start_state, sub, k * k_every * subs,
                                      record=record, every=k_every * subs, checkpoint=False)
         bits = int(info["overflow"])
@@ -435,9 +429,11 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         chunks.append(jax.tree_util.tree_map(np.asarray, rec))
         start_state, floor = st, 1
         done += k
-        bar.update(k)
+        pacer.done(k, n_int - done)
+        bar.update(k * k_every)
         if checkpoint is not None and done < n_int:
             checkpoint(start_state, done, final=False)
+    bar.close()
     # the clock from the step count, not from float32 sums of dt
     start_state = start_state.replace(t=np.float64(clock(n_steps)))
     if checkpoint is not None:
@@ -445,7 +441,17 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
     records = _assemble(chunks, record, state, clock(k_every * np.arange(n_int + 1)), scene)
     records["info"] = {"max_overlap": worst_overlap, "max_residual": worst_res, "regrowths": regrow,
                        "mean_sweeps": sweeps_done / max(sub_steps, 1), "max_substeps": most_subs}
+    warn_if_inaccurate(records["info"], scene.radius, solver.dt)
     return start_state, records
+
+
+def _pacer(chunk_steps, k_every, n):
+    """Chunk lengths in recording intervals (see ``simulate``'s ``chunk_steps``)."""
+    if chunk_steps is None:
+        return _progress.Pacer(max(1, min(2000, 512000 // max(n, 1)) // k_every), compiles=True)
+    if isinstance(chunk_steps, bool) or not isinstance(chunk_steps, (int, np.integer)) or chunk_steps < 1:
+        raise ValueError(f"chunk_steps must be an int >= 1 or None, got {chunk_steps!r}")
+    return _progress.Pacer(max(1, int(chunk_steps) // k_every), compiles=True, fixed=True)
 
 
 SUBSTEP_SKIN = 1.0

@@ -31,11 +31,31 @@ def _pytree(cls):
     return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
 
 
+def _pytree_unchecked_unflatten(cls):
+    """Register a dataclass of data fields only whose unflattening skips ``__init__``.
+
+    JAX rebuilds such objects from tracers, cotangents (``grad`` of a loss in
+    ``Params``), ``in_axes`` and shape structs; only a user's construction checks.
+    """
+    names = tuple(f.name for f in dataclasses.fields(cls))
+
+    def unflatten(_, leaves):
+        obj = object.__new__(cls)
+        for name, leaf in zip(names, leaves):
+            object.__setattr__(obj, name, leaf)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(
+        cls, lambda o: ([(jax.tree_util.GetAttrKey(n), getattr(o, n)) for n in names], None), unflatten,
+        flatten_func=lambda o: ([getattr(o, n) for n in names], None))
+    return cls
+
+
 def static(**kw):
     return dataclasses.field(metadata={"static": True}, **kw)
 
 
-@_pytree
+@_pytree_unchecked_unflatten
 @dataclasses.dataclass(frozen=True)
 class Params:
     """The paper's three-parameter impulse law, for particle and wall contacts.
@@ -47,6 +67,8 @@ class Params:
 
     Every field is a traced leaf: a Python float, a scalar array, or a batched
     array (for ``jax.vmap`` sweeps).  Wall values default to the particle ones.
+    Concrete values out of range raise ValueError at construction; tracers
+    (and JAX's own rebuilding of a Params, e.g. gradients) are not checked.
     """
 
     eps: Any = 1.0
@@ -57,11 +79,12 @@ class Params:
     beta0_wall: Any = None
 
     def __post_init__(self):
-        # Runs on user construction only when a wall field is left as None; pytree
-        # unflattening always passes all six fields, so this never touches tracers.
+        # Runs on user construction only: pytree unflattening skips __init__.
         for f in ("eps", "mu", "beta0"):
             if getattr(self, f + "_wall") is None:
                 object.__setattr__(self, f + "_wall", getattr(self, f))
+        from ._validate import check_params_values
+        check_params_values(self)
 
     def replace(self, **kw) -> "Params":
         return dataclasses.replace(self, **kw)

@@ -400,8 +400,8 @@ def _good():
 ], ids=["eps", "mu_wall", "beta0", "radius", "mass", "gravity", "q", "x", "v", "omega", "outside-wall",
         "walls-order", "batched-params"])
 def test_bad_input_raises_value_error_naming_the_field(change, match):
-    scene, params, state = change(*_good())
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError, match=match):   # Params out of range raise at construction
+        scene, params, state = change(*_good())
         ed.simulate(scene, params, state, 0.1)
 
 

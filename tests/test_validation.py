@@ -22,9 +22,8 @@ def run(scene=None, params=None, state=None, solver=None, t_end=1e-4):
                                          ("mu_wall", -1.0), ("beta0", 1.2), ("beta0_wall", -1.5),
                                          ("eps", float("nan"))])
 def test_parameter_out_of_range_is_named(field, value):
-    params = ok()[1].replace(**{field: value})
-    with pytest.raises(ValueError, match=field):
-        run(params=params)
+    with pytest.raises(ValueError, match=field):   # at construction
+        ok()[1].replace(**{field: value})
 
 
 def test_nonpositive_radius_is_named():

@@ -8,7 +8,8 @@ import time
 import numpy as np
 
 from .._types import WALL_NAMES, Params, Scene, State
-from .._validate import check_all, check_t_end
+from .. import _progress
+from .._validate import check_t_end, prepare
 from . import _engine as E
 from ._state import EDState
 
@@ -27,7 +28,7 @@ class EventLimitError(RuntimeError):
 
 
 def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_smooth=None,
-             record=("states",), every=None, max_events=None, min_dt=1e-12):
+             record=("states",), every=None, max_events=None, min_dt=1e-12, progress=None):
     """Event-driven hard-sphere dynamics from ``state.t`` to ``t_end``.
 
     Disks fly on parabolas under ``scene.gravity`` and collide by the paper's
@@ -54,6 +55,11 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              None: one interval, the whole run (states at t and t_end), as in
              ``jaxgran.simulate``.
     max_events: raise ``EventLimitError`` beyond this many events (None: no cap).
+    progress: a progress bar of simulated time with the ETA (``tqdm.auto``);
+             True: from the start, None: once the run has taken 2 s, False:
+             none.  The event loop runs in windows of about a second of wall
+             time (exact: a run continued from any time is bit-identical; only
+             ``max_overlap`` is also sampled at the window ends).
     min_dt:  s; a particle with 100 consecutive collisions each less than
              ``min_dt`` after its previous one is in inelastic collapse:
              ``InelasticCollapseError`` (a RuntimeError) names it and its last
@@ -90,7 +96,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     The first call in a process also loads (or compiles) the numba kernels,
     which ``wall_time_s`` includes.
     """
-    check_all(scene, params, state)
+    scene, params, state = prepare(scene, params, state, need_solver=False, dtype=np.float64, numpy=True)
     check_t_end(state, t_end)
     law = _scalar_params(params)
     tc, tc_smooth = _check_tc(tc, tc_smooth)
@@ -133,10 +139,12 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     limit = np.iinfo(np.int64).max if max_events is None else int(max_events)
 
     start = time.perf_counter()
-    status = E.run(*eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
-                   float(min_dt), MAX_STREAK, t_out, size, want["states"], want["impacts"], want["impulse"],
-                   want["wall_impulse"], out_x, out_v, out_w, impacts, impulse, wall_imp, limit,
-                   istat, fstat, fail)
+
+    def run(t_seg, ox, ov, ow, im, ip, wi):
+        return E.run(*eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
+                     float(min_dt), MAX_STREAK, t_seg, size, want["states"], want["impacts"], want["impulse"],
+                     want["wall_impulse"], ox, ov, ow, im, ip, wi, limit, istat, fstat, fail)
+    status = _run_paced(run, t_out, want, (out_x, out_v, out_w, impacts, impulse, wall_imp), progress)
     wall_time = time.perf_counter() - start
     _raise_on_failure(status, int(fail[0]), int(fail[1]), float(fstat[E.T_FAIL]), tc, min_dt, max_events, t_end)
 
@@ -160,6 +168,49 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
         n_events=int(istat[E.N_EVENTS]), max_overlap=float(fstat[E.MAX_OVERLAP]), wall_time_s=wall_time,
         events_per_second=rate(int(istat[E.N_EVENTS])), collisions_per_second=rate(n_coll))
     return final, rec
+
+
+FINE_UNITS = 256  # a run is cut into at least this many windows' worth of units
+
+
+def _run_paced(run, t_out, want, arrays, progress):
+    """``run`` the event loop over ``t_out`` in windows of about a second each.
+
+    The run is cut into units (each output interval into m equal parts); a
+    window covers whole units and may cross output times.  Its times are its
+    ends and the output times inside; it records into the rows of the output
+    arrays it spans (bins j..j2, states j..j2+1: a state row at a window end
+    inside a bin is provisional, overwritten by the window that ends there).
+    """
+    out_x, out_v, out_w, impacts, impulse, wall_imp = arrays
+    K = len(t_out) - 1
+    if K == 0:
+        return run(t_out, *arrays)
+    m = max(1, -(-FINE_UNITS // K))
+    frac = np.arange(m) / m
+    fine = np.append((t_out[:-1, None] + np.diff(t_out)[:, None] * frac).ravel(), t_out[-1])
+    fine[::m] = t_out   # output times exactly
+    units = K * m
+    pacer = _progress.Pacer(1, compiles=False)
+    bar = _progress.bar(round((t_out[-1] - t_out[0]) * 1e3, 9), progress, desc="jaxgran.ed.simulate",
+                        unit="ms")
+    u0, status = 0, E.OK
+    while u0 < units:
+        u1 = min(units, u0 + pacer.size)
+        j, j2 = u0 // m, (u1 - 1) // m
+        t_seg = np.concatenate(([fine[u0]], t_out[j + 1:j2 + 1], [fine[u1]]))
+        rows = (lambda a, lo, hi, on: a[lo:hi] if on else a)
+        pacer.start()
+        status = run(t_seg, rows(out_x, j, j2 + 2, want["states"]), rows(out_v, j, j2 + 2, want["states"]),
+                     rows(out_w, j, j2 + 2, want["states"]), rows(impacts, j, j2 + 1, want["impacts"]),
+                     rows(impulse, j, j2 + 1, want["impulse"]), rows(wall_imp, j, j2 + 1, want["wall_impulse"]))
+        pacer.done(u1 - u0, units - u1)
+        bar.update((fine[u1] - fine[u0]) * 1e3)
+        u0 = u1
+        if status != E.OK:
+            break
+    bar.close()
+    return status
 
 
 def _scalar_params(params: Params):
