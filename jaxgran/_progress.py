@@ -32,7 +32,7 @@ class _Silent:
         pass
 
 
-def bar(total, progress, *, desc, unit):
+def bar(total, progress, *, desc, unit, unit_scale=False):
     """A bar over ``total`` units: ``progress`` True (shown at once), None (shown
     after ``SHOW_AFTER_S``) or False (nothing)."""
     if progress is False or total <= 0:
@@ -41,7 +41,7 @@ def bar(total, progress, *, desc, unit):
         raise TypeError(f"progress must be True, False or None, got {progress!r}")
     from tqdm.auto import tqdm
     return tqdm(total=total, desc=desc, unit=unit, delay=0.0 if progress else SHOW_AFTER_S,
-                mininterval=0.5, dynamic_ncols=True, leave=bool(progress))
+                unit_scale=unit_scale, mininterval=0.5, dynamic_ncols=True)
 
 
 class Pacer:

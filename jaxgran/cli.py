@@ -28,14 +28,28 @@ DEMO_T_END = 0.05
 DEMO_EVERY = 1e-3
 
 
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Each option's default, once: not for on/off flags, nor where the text states one."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if (action.default in (None, False, argparse.SUPPRESS) or "default" in text
+                or isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))):
+            return text
+        return super()._get_help_string(action)
+
+
 def _positive(typ, what):
+    # argparse already prefixes "argument --dt:"; the message names only the rule
+    del what
+
     def parse(s):
         try:
             val = typ(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what}: expected a {typ.__name__}, got {s!r}") from None
+            raise argparse.ArgumentTypeError(f"expected a {typ.__name__}, got {s!r}") from None
         if not (val > 0 and math.isfinite(val)):
-            raise argparse.ArgumentTypeError(f"{what}: must be > 0, got {s!r}")
+            raise argparse.ArgumentTypeError(f"must be > 0, got {s!r}")
         return val
     return parse
 
@@ -51,7 +65,7 @@ def _add_demo(sub):
             "jaxgran.io.load_run), and prints their paths and a one-line summary. "
             f"The default run (1562 spheres, t-end {DEMO_T_END} s, 5000 steps) takes about 1.5 minutes "
             "on 2 CPU cores; the paper's Fig. 1b goes to --t-end 0.068."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_Help)
     p.add_argument("--out", metavar="DIR", default="jaxgran-out",
                    help="output directory (created if missing)")
     p.add_argument("--t-end", metavar="S", type=_positive(float, "--t-end"), default=DEMO_T_END,
@@ -176,7 +190,7 @@ def _add_paper(sub):
             "of #371 with -g t; 3 omega of #371, #390, #409, #428; 4 their collisions per ms (log-lin); "
             "5 K(z) at several times; 6 pp(z) at several times (log-lin); 7 spin map and velocity-change "
             "lines. Wall time on 2 CPU cores: ED a few seconds, CD a few minutes."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_Help)
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--figure", metavar="K", type=int, nargs="+", choices=range(1, 8),
                        help="figure number(s), 1..7")
@@ -196,7 +210,7 @@ def _add_crosscheck(sub):
             "momentum-transfer rates, first crack time and height; with, for scale, the same distances "
             "between ED runs of two seeds), DIR/crosscheck-<preset>.png (overlay plots) and "
             "DIR/crosscheck-<preset>.npz. Each CD run of the paper's pile takes a few minutes on 2 cores."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_Help)
     p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=2,
                    help="number of initial conditions (seeds 0..K-1)")
     _add_run_options(p, engine=False)

@@ -72,7 +72,7 @@ def _check_engine(engine):
 
 def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed: int = 0,
         t_end: float = PAPER_T_END, every: float = 1e-3, dt: float = 1e-5, sweeps: int = 20,
-        tc: float = 1e-5, progress: bool = False, **param_overrides):
+        tc: float = 1e-5, progress: bool | None = None, **param_overrides):
     """One falling pile: ``(scene, params, final_state, records, meta)``.
 
     The relaxed pile of ``scenes.falling_pile(preset, n=n, seed=seed)`` (bottom
@@ -80,7 +80,8 @@ def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed:
     ``Solver(dt, sweeps)``) or "ed" (``jaxgran.ed.simulate`` with the TC model
     ``tc``), recording states, impacts, impulses and wall impulses every
     ``every`` s.  ``meta`` is a JSON-ready dict of the run's settings and wall
-    time.  Figure k needs ``every <= figures.required_every(k)``.
+    time.  Figure k needs ``every <= figures.required_every(k)``.  ``progress``:
+    a progress bar (None: for runs longer than 2 s; see ``jaxgran.simulate``).
     """
     _check_engine(engine)
     scene, params, state = scenes.falling_pile(preset, n=n, seed=seed, **param_overrides)
@@ -93,7 +94,8 @@ def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed:
         settings = dict(dt=dt, sweeps=sweeps, x64=bool(np.asarray(state.x).dtype == np.float64))
     else:
         from . import ed
-        final, rec = ed.simulate(scene, params, state, t_end, tc=tc, record=RECORD, every=every)
+        final, rec = ed.simulate(scene, params, state, t_end, tc=tc, record=RECORD, every=every,
+                                 progress=progress)
         settings = dict(tc=tc, n_collisions=rec["n_collisions"], n_wall_collisions=rec["n_wall_collisions"])
     wall = time.perf_counter() - t0
     meta = dict(preset=preset, engine=engine, n=n, seed=seed, t_end=t_end, every=every, wall_seconds=wall,
@@ -196,7 +198,7 @@ def _profile_l1(rec_cd, rec_ed, profile, t):
 
 def crosscheck(preset: str = "b", seeds: int = 3, out: str = "jaxgran-crosscheck", *, n: int = scenes.PAPER_N,
                t_end: float = PAPER_T_END, every: float = 1e-3, dt: float = 1e-5, sweeps: int = 20,
-               tc: float = 1e-5, progress: bool = False, log=print) -> dict:
+               tc: float = 1e-5, progress: bool | None = None, log=print) -> dict:
     """Run both engines on the relaxed piles of seeds 0..seeds-1 and compare them.
 
     Writes into ``out``: ``crosscheck-<preset>.md`` (the table: ``compare`` per

@@ -93,7 +93,7 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
     n_segments = int(round(t_max / segment))
     r = v_rms
     for k in range(1, n_segments + 1):
-        final, rec = ed.simulate(scene, SMOOTH_ELASTIC, st, k * segment, tc=0.0, record=())
+        final, rec = ed.simulate(scene, SMOOTH_ELASTIC, st, k * segment, tc=0.0, record=(), progress=False)
         n_coll += rec["n_collisions"] + rec["n_wall_collisions"]
         r = _rms(final.v)
         st = State(x=final.x, v=final.v * (v_rms / r), omega=np.zeros(n), t=k * segment)
@@ -112,8 +112,14 @@ def relax(scene: Scene, state: State, *, v_rms: float = 0.05, segment: float = 1
             streak = streak + 1 if (d_change < tol_density and e_change < tol_energy) else 0
         prev = prof
         if progress:
-            print(f"\rrelaxing: t = {k * segment * 1e3:6.1f} ms, density change {d_change:.4f}, "
-                  f"energy change {e_change:.3f}", end="", flush=True, file=sys.stderr)
+            # the first window has no predecessor to compare its profiles with
+            change = (f"density change {d_change:.4f} (stationary below {tol_density:.4f}), energy change "
+                      f"{e_change:.3f} (below {tol_energy:.3f}), {streak}/2 stationary windows"
+                      if math.isfinite(d_change) else
+                      f"first {window * 1e3:g} ms window: density and energy profiles recorded, "
+                      "changes follow from the next window on")
+            print(f"\rrelaxing the pile: t = {k * segment * 1e3:6.1f} of at least {t_min * 1e3:g} ms, {change}",
+                  end="", flush=True, file=sys.stderr)
         if streak >= 2 and k * segment >= t_min - 1e-12:
             if progress:
                 print(file=sys.stderr)

@@ -107,7 +107,7 @@ def paper_number(index: int, n: int = PAPER_N) -> int:
     return int(index) + 1
 
 
-def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float = 1e-3,
+def falling_pile(preset: str = "b", n: int = PAPER_N, seed: int = 0, *, d: float = 1e-3,
                  density: float = 2500.0, width_d: float = 20.2, delta: float = 0.01,
                  v_rms: float = 0.05, bottom: bool = False, relaxed: bool = True,
                  **param_overrides):

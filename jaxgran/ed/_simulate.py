@@ -192,8 +192,9 @@ def _run_paced(run, t_out, want, arrays, progress):
     fine[::m] = t_out   # output times exactly
     units = K * m
     pacer = _progress.Pacer(1, compiles=False)
-    bar = _progress.bar(round((t_out[-1] - t_out[0]) * 1e3, 9), progress, desc="jaxgran.ed.simulate",
-                        unit="ms")
+    # counted in units, shown in simulated ms
+    bar = _progress.bar(units, progress, desc="jaxgran.ed.simulate", unit="ms",
+                        unit_scale=(t_out[-1] - t_out[0]) * 1e3 / units)
     u0, status = 0, E.OK
     while u0 < units:
         u1 = min(units, u0 + pacer.size)
@@ -205,7 +206,7 @@ def _run_paced(run, t_out, want, arrays, progress):
                      rows(out_w, j, j2 + 2, want["states"]), rows(impacts, j, j2 + 1, want["impacts"]),
                      rows(impulse, j, j2 + 1, want["impulse"]), rows(wall_imp, j, j2 + 1, want["wall_impulse"]))
         pacer.done(u1 - u0, units - u1)
-        bar.update((fine[u1] - fine[u0]) * 1e3)
+        bar.update(u1 - u0)
         u0 = u1
         if status != E.OK:
             break
