@@ -1,9 +1,10 @@
-"""Measure the paper's findings on jaxgran's runs and print the README's findings table.
+"""Measure the paper's findings on jaxgran's runs and print the findings table of docs/paper.md.
 
     python benchmarks/paper_findings.py                       # ED, presets a and b, seeds 0-7
     python benchmarks/paper_findings.py --cd-runs DIR         # also the CD runs that
                                                               # `jaxgran paper --engine cd --out DIR` wrote
-    python benchmarks/paper_findings.py --write-readme        # replace the table in README.md
+    python benchmarks/paper_findings.py --write-docs          # replace the table in docs/paper.md
+                                                              # (--write-readme: the old name)
 
 Each row is one run of the paper's pile (1562 spheres, relaxed, bottom removed at
 t = 0, 0.1 s, records every 1 ms).  Columns (``jaxgran.observables``):
@@ -35,7 +36,7 @@ import numpy as np
 from jaxgran import io, observables as ob, paper, scenes
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from readme_block import check_block, write_block  # noqa: E402
+from readme_block import FINDINGS_DOC, check_block, write_block  # noqa: E402
 
 BEGIN, END = "<!-- findings:begin -->", "<!-- findings:end -->"
 WINDOWS = np.round(np.arange(0.025, 0.0951, 0.005), 6)
@@ -90,14 +91,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=8, help="ED runs per preset (seeds 0..K-1)")
     ap.add_argument("--cd-runs", metavar="DIR", help="folder with run-<preset>-cd.npz from `jaxgran paper`")
-    ap.add_argument("--write-readme", action="store_true", help="replace the table in README.md")
+    ap.add_argument("--write-docs", "--write-readme", dest="write_docs", action="store_true",
+                    help="replace the table in docs/paper.md (--write-readme: the old name)")
     args = ap.parse_args(argv)
-    if args.write_readme:   # fail before the runs, not after them
-        check_block(BEGIN, END)
+    if args.write_docs:   # fail before the runs, not after them
+        check_block(BEGIN, END, FINDINGS_DOC)
     text = table(args.seeds, args.cd_runs, lambda s: print(s, file=sys.stderr))
     print(text)
-    if args.write_readme:
-        write_block(text, BEGIN, END)
+    if args.write_docs:
+        write_block(text, BEGIN, END, FINDINGS_DOC)
 
 
 if __name__ == "__main__":

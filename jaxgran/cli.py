@@ -23,7 +23,8 @@ __all__ = ["main", "build_parser", "DEMO_T_END"]
 # The paper's Fig. 1b shows the pile up to 0.068 s.  On the shared 2-core development
 # machine the default demo (1562 spheres, dt = 1e-5 s, 20 sweeps, float32, 5000 steps)
 # took 98 s wall, of which simulate 93 s (53 steps/s including compilation), so the
-# default is the full 0.05 s.
+# default is the full 0.05 s.  Under a load of five users (session 16): 3 min 39 s wall,
+# 51 s CPU, 0.6 GB peak memory (/usr/bin/time -v).
 DEMO_T_END = 0.05
 DEMO_EVERY = 1e-3
 
@@ -63,8 +64,9 @@ def _add_demo(sub):
             "dynamics. Writes DIR/demo.png (snapshots coloured by impacts per ms, and the "
             "centre-of-mass height vs time) and DIR/demo.npz (final state and records, see "
             "jaxgran.io.load_run), and prints their paths and a one-line summary. "
-            f"The default run (1562 spheres, t-end {DEMO_T_END} s, 5000 steps) takes about 1.5 minutes "
-            "on 2 CPU cores; the paper's Fig. 1b goes to --t-end 0.068."),
+            f"The default run (1562 spheres, t-end {DEMO_T_END} s, 5000 steps) takes 1.5 to 4 minutes "
+            "on 2 CPU cores, depending on their load (51 s of CPU time); the paper's Fig. 1b goes to "
+            "--t-end 0.068."),
         formatter_class=_Help)
     p.add_argument("--out", metavar="DIR", default="jaxgran-out",
                    help="output directory (created if missing)")
@@ -136,7 +138,10 @@ def _run_demo(args, parser):
     plotting.plot_snapshots(rec, scene, times, ax=axes[0], color_by="impacts",
                             highlight=[scenes.paper_index(371, args.n)] if args.n >= 371 else ())
     axes[0].set_xlabel(f"{args.n} spheres, preset ({args.preset})"
-                       + ("; red outline: #371" if args.n >= 371 else ""), fontsize=9)
+                       + ("; red, circled: sphere #371" if args.n >= 371 else ""), fontsize=9)
+    axes[0].figure.suptitle(
+        f"Falling pile (Luding et al. 1996) by contact dynamics: bottom removed at t = 0, "
+        f"dt = {args.dt:g} s, {args.sweeps} sweeps", fontsize=10)
     plotting.plot_com_height(rec, scene, ax=axes[1])
     axes[1].set_box_aspect(1.0)
     png = io.atomic_savefig(axes[0].figure, os.path.join(args.out, "demo.png"), dpi=120)

@@ -67,10 +67,13 @@ def figure1(records, scene, times, highlight=(371,), *, window: float = 1e-3, vm
     layout = plotting.snapshot_offsets(records, scene, tt[frames])
     z = x[frames][:, marks, 1]
     width = layout.right - layout.left
+    names = ", ".join(f"#{int(k)}" for k in np.atleast_1d(highlight))
     for j in range(len(frames)):
         x0 = layout.right + layout.shifts[j]
         for zz in z[j]:
             ax.plot([x0 + 0.05 * width, x0 + 0.25 * width], [zz, zz], color="red", lw=1.5)
+    if len(marks):
+        ax.set_xlabel(f"red tick right of each frame: the height of {names}", fontsize=8, color="red")
     mappable = next(c for c in ax.collections if c.get_array() is not None)
     fig.colorbar(mappable, ax=ax, label=f"collisions per ms (last {window * 1e3:g} ms)", shrink=0.6)
     data = {"t": tt[frames], "x": x[frames], "n_c": n_c, "highlight": np.atleast_1d(np.asarray(highlight, int)),
@@ -222,8 +225,9 @@ def figure7(records, scene, times, *, delta: float = 1e-3, arrow_scale: float | 
     of ``times`` with, from each particle, the line of its velocity change by
     collisions over the last ``delta`` (1 ms), dv = v(t) - v(t - delta) - g delta
     (``observables.velocity_change``), drawn ``arrow_scale`` m long per m/s
-    (default: the 95th percentile of |dv| drawn two diameters long).
-    Needs record "states".
+    (default: the 95th percentile of |dv| drawn two diameters long), with a
+    scale arrow (quiverkey) above the panel; each frame's lines are clipped to
+    its box.  Needs record "states".
 
     data: t_spin () s, spin (N,) int, times (T,) s, x (T, N, 2) m, dv (T, N, 2) m/s,
     arrow_scale () m per m/s.
@@ -247,15 +251,33 @@ def figure7(records, scene, times, *, delta: float = 1e-3, arrow_scale: float | 
     plotting.plot_snapshots(records, scene, tt, ax=ax_b, color_by=np.zeros(n), cmap="gray_r", vmin=0.0,
                             vmax=1.0, colorbar=False)
     layout = plotting.snapshot_offsets(records, scene, tt)
-    from matplotlib.collections import LineCollection
+    from matplotlib.patches import Rectangle
 
+    y0, y1 = ax_b.get_ylim()
+    width = layout.right - layout.left
+    arrows = None
     for j, k in enumerate(frames):
         xy = x[k] + [layout.shifts[j], 0.0]
-        ax_b.add_collection(LineCollection(np.stack([xy, xy + arrow_scale * dv[j]], axis=1), colors="k",
-                                           linewidths=0.8))
+        arrows = ax_b.quiver(xy[:, 0], xy[:, 1], dv[j, :, 0], dv[j, :, 1], angles="xy", scale_units="xy",
+                             scale=1.0 / arrow_scale, width=0.0025, headwidth=3, headlength=3.5,
+                             headaxislength=3, minlength=0, color="k")
+        # each frame's lines stay inside its own box, not across into the next frame
+        arrows.set_clip_path(Rectangle((layout.left + layout.shifts[j], y0), width, y1 - y0,
+                                       transform=ax_b.transData))
+    if arrows is not None:
+        big = float(np.percentile(np.linalg.norm(dv, axis=-1), 95))
+        key = _round_down(big) if big > 0 else 1.0
+        ax_b.quiverkey(arrows, 0.98, 1.005, key, f"{key:g} m/s", labelpos="W", coordinates="axes",
+                       fontproperties={"size": 7})
     ax_b.set_title(f"(b) velocity change over the last {delta * 1e3:g} ms", fontsize=8, pad=14)
     return fig, {"t_spin": np.asarray(tt[0]), "spin": spin, "times": tt, "x": x[frames], "dv": dv,
                  "arrow_scale": np.asarray(float(arrow_scale))}
+
+
+def _round_down(v):
+    """The largest of 1, 2, 5 times a power of ten not above ``v`` > 0."""
+    p = 10.0 ** np.floor(np.log10(v))
+    return float(max(m * p for m in (1, 2, 5) if m * p <= v * (1 + 1e-12)))
 
 
 FIGURES = {1: figure1, 2: figure2, 3: figure3, 4: figure4, 5: figure5, 6: figure6, 7: figure7}

@@ -78,7 +78,10 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
       ``"spin"`` (black clockwise, white counter-clockwise, the paper's Fig. 7a);
       ``"speed"`` (|v|); or an array of values, (N,) for all frames or
       (K+1, N) per recorded frame.
-    highlight: particle indices outlined in red (e.g. ``scenes.paper_index(371)``).
+    highlight: particle indices drawn red and circled in red, three diameters
+      wide, so that one sphere stands out in a pile (e.g. ``scenes.paper_index(371)``).
+    label_times: each frame's time as a label below it (outside the axes, so it
+      never covers a particle).
     """
     from matplotlib.collections import EllipseCollection
 
@@ -119,20 +122,24 @@ def plot_snapshots(records, scene, times, ax=None, color_by=None, *, highlight=(
             h = np.asarray(highlight, int)
             ax.add_collection(EllipseCollection(
                 widths=2 * r[h], heights=2 * r[h], angles=np.zeros(len(h)), units="xy", offsets=xy[h],
-                offset_transform=ax.transData, facecolors="none", edgecolors="red", linewidths=1.0))
+                offset_transform=ax.transData, facecolors="red", edgecolors="red", linewidths=0.5))
+            ax.add_collection(EllipseCollection(
+                widths=6 * r[h], heights=6 * r[h], angles=np.zeros(len(h)), units="xy", offsets=xy[h],
+                offset_transform=ax.transData, facecolors="none", edgecolors="red", linewidths=1.2))
         for pos in (walls.left, walls.right):
             if pos is not None:
                 ax.plot([pos + shift] * 2, [ylo - pad, yhi + pad], color="k", lw=1.0)
         for pos in (walls.bottom, walls.top):
             if pos is not None:
                 ax.plot([left + shift, right + shift], [pos] * 2, color="k", lw=1.0)
-        if label_times:
-            ax.text(shift + width / 2, yhi + 2 * pad, f"t = {t[k] * 1e3:.0f} ms", ha="center", va="bottom",
-                    fontsize=8)
     ax.set_xlim(left - gap / 2, left + len(frames) * (width + gap) - gap / 2)
-    ax.set_ylim(ylo - pad, yhi + 6 * pad)
+    ax.set_ylim(ylo - pad, yhi + pad)
     ax.set_aspect("equal")
-    ax.set_xticks([])
+    if label_times:
+        ax.set_xticks(left + shifts + width / 2, [f"t = {t[k] * 1e3:.0f} ms" for k in frames], fontsize=8)
+        ax.tick_params(axis="x", length=0)
+    else:
+        ax.set_xticks([])
     ax.set_ylabel("height (m)")
     if mappable is not None and colorbar:
         ax.figure.colorbar(mappable, ax=ax, label=label, shrink=0.6)

@@ -77,3 +77,29 @@ def test_demo_with_accelerate_runs_accelerated_sweeps_and_says_so(tmp_path, caps
     assert cli.main(["demo", "--n", "40", "--t-end", "0.002", "--accelerate", "--out", str(out), "--quiet"]) == 0
     _, _, meta = io.load_run(out / "demo.npz")
     assert meta["accelerate"] is True
+
+
+def test_a_bad_number_is_reported_once_with_its_option(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["demo", "--dt", "0", "--out", "unused"])
+    err = capsys.readouterr().err
+    assert "argument --dt: must be > 0, got '0'" in err
+    assert "--dt: --dt" not in err
+
+
+@pytest.mark.parametrize("command", ["demo", "paper", "crosscheck"])
+def test_help_states_each_default_once(capsys, command):
+    argv = [command, "--help"]
+    text = " ".join(_help(argv, capsys).split())
+    assert "(default: False)" not in text and "(default: None)" not in text
+    assert "float32) (default" not in text
+
+
+def test_the_demo_and_falling_pile_default_to_the_same_preset():
+    import inspect
+
+    from jaxgran import scenes
+
+    demo = cli.build_parser()._jaxgran_subparsers["demo"]
+    cli_default = next(a.default for a in demo._actions if "--preset" in a.option_strings)
+    assert inspect.signature(scenes.falling_pile).parameters["preset"].default == cli_default == "b"

@@ -126,3 +126,28 @@ def test_figure_records_match_what_the_functions_need(run):
         for entry in figures.required_records(n):
             with pytest.raises(ob.MissingRecordError):
                 call({k: v for k, v in rec.items() if k in keep - set(names[entry])})
+
+
+def test_figure1_says_on_the_figure_what_its_red_ticks_mark(run):
+    scene, rec = run
+    fig, _ = figures.figure1(rec, scene, (0.0, 0.01), highlight=(100,))
+    label = fig.axes[0].get_xlabel()
+    assert "red tick" in label and "#100" in label
+
+
+def test_figure7_velocity_changes_have_a_scale_and_stay_inside_their_frame(run):
+    from matplotlib.quiver import Quiver, QuiverKey
+
+    scene, rec = run
+    fig, data = figures.figure7(rec, scene, (0.01, 0.015))
+    ax_b = fig.axes[1]
+    keys = [a for a in ax_b.artists if isinstance(a, QuiverKey)]
+    assert len(keys) == 1 and keys[0].text.get_text().endswith("m/s")
+    quivers = [c for c in ax_b.collections if isinstance(c, Quiver)]
+    assert len(quivers) == 2
+    width = scene.walls.right - scene.walls.left
+    to_px = ax_b.transData.transform
+    for j, q in enumerate(quivers):     # frame j is drawn shifted by j (width + 0.3 width)
+        box = q.get_clip_box()           # a rectangular clip path is kept as a box, in pixels
+        assert box.x0 == pytest.approx(to_px((scene.walls.left + j * 1.3 * width, 0))[0], abs=1.0)
+        assert box.x1 == pytest.approx(to_px((scene.walls.right + j * 1.3 * width, 0))[0], abs=1.0)

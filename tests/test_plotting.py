@@ -89,3 +89,18 @@ def test_library_modules_never_import_pyplot():
             names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
                      [f"{node.module}.{a.name}" for a in node.names] if isinstance(node, ast.ImportFrom) else [])
             assert not any("pyplot" in n for n in names), f"{path.name} imports pyplot"
+
+
+def test_snapshot_times_are_labelled_below_the_frames_not_over_the_particles(run):
+    scene, rec = run
+    ax = plotting.plot_snapshots(rec, scene, [0.0, 2e-3])
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["t = 0 ms", "t = 2 ms"]
+    assert not ax.texts
+
+
+def test_a_highlighted_particle_is_circled_three_diameters_wide(run):
+    scene, rec = run
+    ax = plotting.plot_snapshots(rec, scene, [0.0], highlight=[5])
+    rings = [c for c in ax.collections if len(c.get_offsets()) == 1]
+    r = float(np.asarray(scene.radius)[5])
+    assert sorted(float(c._widths[0]) for c in rings) == pytest.approx([r, 3 * r])  # EllipseCollection half-widths
