@@ -23,18 +23,20 @@ def warn_if_inaccurate(info: dict, radius, dt: float, stacklevel: int = 3) -> No
     d = 2.0 * float(np.min(np.asarray(radius, float)))
     why = []
     if info["max_overlap"] > OVERLAP_WARN * d:
-        why.append(f"the largest overlap reached {info['max_overlap'] / d:.3g} d "
-                   f"(above {OVERLAP_WARN:g} d, d = {d:.3g} m the smallest diameter)")
+        why.append(f"the largest overlap reached {info['max_overlap'] / d:.3g} d (above {OVERLAP_WARN:g} d, "
+                   f"d = {d:.3g} m the smallest diameter); fix: reduce Solver.dt (try {dt / 4:g} s), or for "
+                   "tall piles use Solver(accelerate=True) or more sweeps")
     if info.get("max_substeps", 1) > 1:
-        why.append(f"particles fast enough to outrun the neighbour skin needed {info['max_substeps']} "
-                   "sub-steps per step")
+        m = info["max_substeps"]
+        why.append(f"particles fast enough to outrun the neighbour skin needed {m} sub-steps per step; "
+                   f"fix: Solver(dt={dt / m:g}) runs them at full speed")
     if info.get("regrowths", 0):
-        why.append(f"the contact buffers overflowed and were regrown {info['regrowths']} time(s)")
+        why.append(f"the contact buffers overflowed and were regrown {info['regrowths']} time(s), each a "
+                   "recompilation; fix: size them for the densest state (Solver(max_neighbors=..., "
+                   "max_per_cell=..., max_colors=...)), or reduce Solver.dt if particles outran the skin")
     if why:
         warnings.warn(
-            f"dt = {dt:g} s is coarse for this scene: {'; '.join(why)}. Fix: reduce Solver.dt "
-            f"(try dt = {dt / 4:g} s) or, for tall piles, Solver(accelerate=True) or more sweeps; "
-            "docs/stability.md lists the settings each hard case needs and "
-            "benchmarks/bench_accuracy.py what accuracy costs. Silence with "
+            f"dt = {dt:g} s: " + ". ".join(why) + ". docs/stability.md lists the settings the hard cases need, "
+            "benchmarks/bench_accuracy.py what accuracy costs; silence with "
             "warnings.simplefilter('ignore', jaxgran.AccuracyWarning).",
             AccuracyWarning, stacklevel=stacklevel)

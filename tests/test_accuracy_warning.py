@@ -21,7 +21,7 @@ def small(x):
 
 def test_a_run_with_a_deep_overlap_warns_once_with_the_fix():
     deep = [[0.8 * R, 1e-3], [5e-3, 1e-3]]       # overlapping the left wall by 0.1 d at the start
-    with pytest.warns(jg.AccuracyWarning, match=r"largest overlap reached 0\.1.* d.*reduce Solver\.dt") as rec:
+    with pytest.warns(jg.AccuracyWarning, match=r"largest overlap reached 0\.1.* d.*fix: reduce Solver\.dt") as rec:
         jg.simulate(*small(deep), 1e-4)
     assert len([w for w in rec if issubclass(w.category, jg.AccuracyWarning)]) == 1
 
@@ -38,8 +38,8 @@ def test_an_overlap_below_the_threshold_does_not_warn():
         warn_if_inaccurate({**CLEAN, "max_overlap": 0.9 * jg.OVERLAP_WARN * 2 * R}, jnp.full(2, R), 1e-5)
 
 
-@pytest.mark.parametrize("info, match", [({"max_substeps": 3}, "3 sub-steps"),
-                                         ({"regrowths": 2}, "regrown 2 time"),
+@pytest.mark.parametrize("info, match", [({"max_substeps": 3}, r"3 sub-steps.*Solver\(dt=0\.00333"),
+                                         ({"regrowths": 2}, r"regrown 2 time.*Solver\(max_neighbors"),
                                          ({"max_overlap": 0.3 * 2 * R}, r"0\.3 d")])
 def test_each_cause_is_named(info, match):
     with pytest.warns(jg.AccuracyWarning, match=match):

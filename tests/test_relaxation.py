@@ -138,3 +138,14 @@ def test_relax_needs_random_velocities():
     scene, _, lattice = falling_pile("b", n=20, bottom=True, relaxed=False, v_rms=0.0)
     with pytest.raises(ValueError, match="all zero"):
         relaxation.relax(scene, lattice)
+
+
+def test_relax_progress_says_what_the_first_window_did_instead_of_an_infinite_change(capsys):
+    scene, _, lattice = falling_pile("b", n=60, bottom=True, relaxed=False)
+    with pytest.raises(RuntimeError):
+        relaxation.relax(scene, lattice, tol_density=1e-12, tol_energy=1e-12, t_max=0.02, t_min=0.0,
+                         progress=True)
+    lines = capsys.readouterr().err.split("\r")
+    first, second = [ln for ln in lines if ln.strip()][:2]
+    assert "first 10 ms window" in first and "inf" not in first
+    assert "density change" in second and "inf" not in second
