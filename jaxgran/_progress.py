@@ -51,8 +51,9 @@ class Pacer:
     ``first``: the first chunk's length.  ``compiles``: a chunk of a new length
     costs a compilation (CD: the scan length is static), so the length changes
     at most once, from the first chunk timed without compilation, and only when
-    the rest of the run is long enough (three compilations) to pay for it; the
-    new length is ``first`` times a power of two.  Without (ED), every chunk
+    the rest of the run is long enough (three compilations) to pay for it, and
+    only for a chunk over 2 s or under 1/8 s; the new length is ``first`` times
+    a power of two.  Without (ED), every chunk
     re-sizes the next.  ``fixed``: never change (the user chose the length).
     """
 
@@ -82,6 +83,10 @@ class Pacer:
             return
         per_unit = seconds / units
         compile_s = max(self._timed[units] - seconds, 0.0)
+        # a compilation costs seconds: shrink a chunk that keeps the bar still for over 2 s, grow
+        # one only when it is so short (< 1/8 s) that the per-chunk overhead starts to show
+        if self.target / 8 <= seconds <= 2 * self.target:
+            return
         factor = 2.0 ** round(math.log2(self.target / seconds))
         if factor != 1 and remaining * per_unit > 3 * compile_s:
             self.size = max(1, int(self.size * factor))

@@ -48,6 +48,10 @@ def test_fast_chunks_grow_but_never_change_twice(clock):
     assert sizes == [10, 10, 1280, 1280, 1280]
 
 
+def test_a_chunk_near_a_second_is_left_alone(clock):
+    assert run_chunks(_progress.Pacer(10, compiles=True), clock, 0.05, 4, compile_s=5.0) == [10] * 4   # 0.5 s
+
+
 def test_a_short_rest_of_the_run_does_not_pay_for_a_compilation(clock):
     sizes = run_chunks(_progress.Pacer(40, compiles=True), clock, 0.1, 3, compile_s=5.0, remaining=10)
     assert sizes == [40, 40, 40]
