@@ -77,7 +77,7 @@ def fall(args):
     row("CD work per sweep", f"{n_slots} slots", f"contacts carrying an impulse at the end: see info; "
         f"mean sweeps {info['mean_sweeps']:.1f}")
     tol_solver = solver.replace(tol=1e-5, sweeps=20)
-    jg.simulate(scene, params, state, tol_solver, t_end, record=())
+    jg.simulate(scene, params, state, tol_solver, t_end, record=("states",))
     t_tol, (fin_t, rec_t) = timed(jg.simulate, scene, params, state, tol_solver, t_end, record=("states",))
     row(f"fall, CD tol {tol_solver.tol:.1e} m/s cap 20", f"{t_tol:.2f} s",
         f"{rec_t['info']['mean_sweeps']:.1f} sweeps/step; v_cm {float(np.mean(np.asarray(fin_t.v)[:, 1])):.3f}; "

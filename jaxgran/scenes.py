@@ -122,7 +122,7 @@ def tracked_particles(n: int = PAPER_N) -> tuple:
     return tuple(m for m in (39 * k + 20 + 19 * j for j in range(4)) if m <= n)
 
 
-def falling_pile(preset: str = "a", n: int = PAPER_N, seed: int = 0, *, d: float = 1e-3,
+def falling_pile(preset: str = "b", n: int = PAPER_N, seed: int = 0, *, d: float = 1e-3,
                  density: float = 2500.0, width_d: float = 20.2, delta: float = 0.01,
                  v_rms: float = 0.05, bottom: bool = False, relaxed: bool = True,
                  thermostat: bool = True, t_relax: float | None = None, settle: float = 0.0,

@@ -106,7 +106,7 @@ else:
 # %% [markdown]
 # ## 5. What agrees with the paper
 # From the README's findings (ED seeds 0-7 of both presets, CD seed 0, full pile to
-# 0.1 s; `python benchmarks/paper_findings.py` regenerates them):
+# 0.1 s; `python benchmarks/reports/paper_findings.py` regenerates them):
 #
 # * **(a) homogeneous deceleration by strong wall friction: yes.**  N_c rises from about
 #   15 ms and stays high; the pile ends at -0.78 to -0.81 m/s against -0.98 m/s in free fall.

@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 
-from .. import _run
+from .. import _progress, _run
 from .._types import Params, Scene, State
-from .._validate import check_all, check_t_end
+from .._validate import check_t_end, prepare
 from .._walls import WALL_NAMES
 from . import _engine as E
 from ._state import EDState
@@ -19,7 +19,6 @@ __all__ = ["simulate", "InelasticCollapseError", "EventLimitError", "RECORDS"]
 RECORDS = _run.RECORDABLE   # jaxgran.simulate's names (jaxgran.RECORDABLE) and "contacts"
 CONTACT_LOG_ROWS = 1024  # initial rows of the collision log (record "contacts"); it doubles when full
 MAX_STREAK = 100  # consecutive collisions of one particle < min_dt apart that mean collapse
-PROGRESS_STEPS = 100  # engine calls of a run with a progress bar (fewer if it has fewer intervals)
 
 
 class InelasticCollapseError(RuntimeError):
@@ -31,7 +30,7 @@ class EventLimitError(RuntimeError):
 
 
 def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_smooth=None,
-             record=("states",), every=None, max_events=None, min_dt=1e-12, progress: bool = False):
+             record=("states",), every=None, max_events=None, min_dt=1e-12, progress=None):
     """Event-driven hard-sphere dynamics from ``state.t`` to ``t_end``.
 
     Disks fly on parabolas under ``scene.gravity`` and collide by the paper's
@@ -72,8 +71,14 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              number (``jaxgran._run.time_grid``).  None: one interval, the whole
              run (states at t and t_end), as in ``jaxgran.simulate``.
     max_events: raise ``EventLimitError`` beyond this many events (None: no cap).
-    progress: a progress bar on stderr (``jaxgran._run.Progress``), advanced at
-             output times; the run is the same with it or without.
+    progress: a progress bar of simulated time with the ETA (``tqdm.auto``,
+             ``jaxgran._progress``); True: from the start, None: once the run
+             has taken 2 s, False: none.  Unless False, the event loop runs in
+             calls of whole output intervals of about a second of wall time
+             each; the engine continues its event sequence exactly from one
+             call to the next, so the run is bit-identical with a bar or
+             without.  The bar moves at output times only: a run with
+             ``every=None`` (one interval) fills it at the end.
     min_dt:  s; a particle with 100 consecutive collisions each less than
              ``min_dt`` after its previous one is in inelastic collapse:
              ``InelasticCollapseError`` (a RuntimeError) names it, its last
@@ -125,7 +130,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     The first call in a process also loads (or compiles) the numba kernels,
     which ``wall_time_s`` includes.
     """
-    check_all(scene, params, state)
+    scene, params, state = prepare(scene, params, state, need_solver=False, dtype=np.float64, numpy=True)
     check_t_end(state, t_end)
     law = _scalar_params(params)
     tc, tc_smooth = _check_tc(tc, tc_smooth)
@@ -167,29 +172,37 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
     fail = np.zeros(2, dtype=np.int64)
     limit = np.iinfo(np.int64).max if max_events is None else int(max_events)
 
-    # the engine continues its event sequence exactly from one call to the next, so a
-    # run with a progress bar is the same run cut at output times
-    per_call = max(1, -(-K // PROGRESS_STEPS)) if progress else max(K, 1)
-    bar = _run.Progress(K, progress)
+    # the engine continues its event sequence exactly from one call to the next, and stops a call
+    # only at an output time: a run cut into calls at output times (for the bar) is the same run
+    chunked = progress is not False and K > 1
+    pacer = _progress.Pacer(1 if chunked else max(K, 1), compiles=False, fixed=not chunked)
+    # counted in output intervals, shown in simulated ms
+    bar = _progress.bar(K, progress, desc="jaxgran.ed.simulate", unit="ms",
+                        unit_scale=(t_out[-1] - t_out[0]) * 1e3 / K if K else False)
     start = time.perf_counter()
     j0 = 0
-    while True:
-        j1 = min(K, j0 + per_call)
-        cut = (lambda a, on, extra=1: a[j0:j1 + extra] if on else a)
-        # the log (regrown by the engine) and its row count carry over; rows log the global bin j0 + b
-        status, clog_i, clog_f, n_log = E.run(
-            *eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
-            float(min_dt), MAX_STREAK, t_out[j0:j1 + 1], size, want["states"], want["impacts"],
-            want["impulse"], want["wall_impulse"], cut(out_x, want["states"]),
-            cut(out_v, want["states"]), cut(out_w, want["states"]), cut(impacts, want["impacts"], 0),
-            cut(impulse, want["impulse"], 0), cut(wall_imp, want["wall_impulse"], 0), limit,
-            istat, fstat, fail, want["contacts"], clog_i, clog_f, n_log, j0)
-        if status != E.OK or j1 >= K:
-            break
-        bar.update(j1 - j0)
-        j0 = j1
-    if status == E.OK:
-        bar.update(K - j0)
+    try:
+        while True:
+            j1 = min(K, j0 + pacer.size)
+            cut = (lambda a, on, extra=1: a[j0:j1 + extra] if on else a)
+            # the log (regrown by the engine) and its row count carry over; rows log the global bin j0 + b
+            pacer.start()
+            status, clog_i, clog_f, n_log = E.run(
+                *eng, gx, gy, wall_pos, has_wall, float(scene.q), law, tc, tc_smooth,
+                float(min_dt), MAX_STREAK, t_out[j0:j1 + 1], size, want["states"], want["impacts"],
+                want["impulse"], want["wall_impulse"], cut(out_x, want["states"]),
+                cut(out_v, want["states"]), cut(out_w, want["states"]), cut(impacts, want["impacts"], 0),
+                cut(impulse, want["impulse"], 0), cut(wall_imp, want["wall_impulse"], 0), limit,
+                istat, fstat, fail, want["contacts"], clog_i, clog_f, n_log, j0)
+            pacer.done(j1 - j0, K - j1)
+            if status != E.OK:
+                break
+            bar.update(j1 - j0)
+            j0 = j1
+            if j0 >= K:
+                break
+    finally:
+        bar.close()
     wall_time = time.perf_counter() - start
     _raise_on_failure(status, int(fail[0]), int(fail[1]), float(fstat[E.T_FAIL]), tc, min_dt, max_events, t_end)
 

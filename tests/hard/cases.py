@@ -1,5 +1,5 @@
 """The hard cases of issue 4, defined once: used by ``tests/hard/test_*.py`` and by
-``benchmarks/stability_report.py``.
+``benchmarks/reports/stability_report.py``.
 
 A ``Case`` is a scene, a solver and a run length, the tolerances of the generic
 checks (no NaN/Inf, total energy never above its start, overlaps bounded), and a
