@@ -44,7 +44,6 @@ def test_the_first_example_runs_in_the_contact_dynamics_engine(first_example):
     check_run(first_example, first_example["records"])
 
 
-@pytest.mark.xfail(strict=False, reason="needs edrest16: ED resting contacts (issue 16, item 1)")
 def test_the_first_example_runs_in_the_event_driven_engine(first_example):
     ns = dict(first_example)
     exec(compile(blocks()[1], "README.md (event-driven example)", "exec"), ns)
