@@ -1,5 +1,5 @@
 """The run contract both engines share: what a run records, its time grid, the
-layout of the records it returns, and its progress bar.
+layout of the records it returns (the progress bar both engines show is ``_progress``).
 
 ``jaxgran.simulate`` (contact dynamics, CD) and ``jaxgran.ed.simulate``
 (event-driven, ED) both check their arguments against it and build their
@@ -24,8 +24,6 @@ engine.  The layout (NumPy arrays; K recording intervals, N particles):
 from __future__ import annotations
 
 import math
-import sys
-import time
 from typing import NamedTuple
 
 import numpy as np
@@ -33,8 +31,7 @@ import numpy as np
 from ._walls import WALL_NAMES
 
 __all__ = ["RECORDABLE", "CD_LACKS", "CD_RECORDABLE", "STATE_KEYS", "CONTACT_KEYS", "BIN_KEYS", "RECORD_OF", "INFO_KEYS", "TIME_TOL", "normalise_record",
-           "whole", "check_duration", "TimeGrid", "time_grid", "bin_shape", "join_chunks", "assemble",
-           "Progress"]
+           "whole", "check_duration", "TimeGrid", "time_grid", "bin_shape", "join_chunks", "assemble"]
 
 RECORDABLE = ("states", "impacts", "impulse", "wall_impulse", "contacts")
 """The names a run's ``record=`` accepts (``jaxgran.ed.RECORDS``); the CD engine lacks ``CD_LACKS``."""
@@ -212,25 +209,3 @@ def assemble(record, edges, info: dict, *, states=None, bins=None, contacts=None
         raise ValueError(f"info lacks {missing}: every engine reports {list(INFO_KEYS)}")
     out["info"] = dict(info)
     return out
-
-
-class Progress:
-    """A minimal text progress bar on stderr (no dependency): ``update(k)`` after k of
-    ``total`` units of work; silent unless ``enabled``."""
-
-    def __init__(self, total, enabled, stream=None):
-        self.total, self.enabled, self.t0, self.done = total, enabled, time.time(), 0
-        self.stream = sys.stderr if stream is None else stream
-
-    def update(self, k):
-        self.done += k
-        if not self.enabled:
-            return
-        frac = self.done / max(self.total, 1)
-        bar = "#" * int(30 * frac)
-        el = time.time() - self.t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        self.stream.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {el:6.1f}s elapsed, {eta:6.1f}s left")
-        self.stream.flush()
-        if self.done >= self.total:
-            self.stream.write("\n")

@@ -6,7 +6,6 @@ import pytest
 
 import jaxgran as jg
 from jaxgran import _progress, ed
-from jaxgran.ed import _simulate as ed_simulate
 
 
 class Clock:
@@ -102,12 +101,13 @@ def test_ed_shows_a_bar_of_simulated_time(capsys):
     assert "jaxgran.ed.simulate" in err and "ms" in err
 
 
-@pytest.mark.parametrize("every", [None, 0.005])
-def test_ed_windows_leave_every_record_bit_identical(monkeypatch, every):
+@pytest.mark.parametrize("every", [0.001, 0.005])
+def test_ed_cut_into_one_interval_per_call_leaves_every_record_bit_identical(monkeypatch, every):
     record = ("states", "impacts", "impulse", "wall_impulse")
-    _, fine = ed.simulate(*ed_scene(), 0.02, every=every, record=record)      # 256 windows' worth of units
-    monkeypatch.setattr(ed_simulate, "FINE_UNITS", 1)                        # one window per output interval
-    monkeypatch.setattr(_progress.Pacer, "done", lambda self, *a: None)       # and never longer
-    _, coarse = ed.simulate(*ed_scene(), 0.02, every=every, record=record)
-    for key in ("x", "v", "omega", "impacts", "impulse", "wall_impulse", "n_collisions", "n_wall_collisions"):
-        np.testing.assert_array_equal(fine[key], coarse[key], err_msg=key)
+    _, whole = ed.simulate(*ed_scene(), 0.02, every=every, record=record, progress=False)   # one engine call
+    monkeypatch.setattr(_progress.Pacer, "done", lambda self, *a: None)    # the pacer keeps one interval per call
+    _, cut = ed.simulate(*ed_scene(), 0.02, every=every, record=record, progress=True)
+    for key in ("x", "v", "omega", "impacts", "impulse", "wall_impulse"):
+        np.testing.assert_array_equal(whole[key], cut[key], err_msg=key)
+    counts = lambda rec: (rec["info"]["n_collisions"], rec["info"]["n_wall_collisions"])
+    assert counts(whole) == counts(cut) and sum(counts(whole)) > 0

@@ -98,7 +98,7 @@ def test_an_event_driven_run_with_a_progress_bar_is_the_same_run_cut_at_output_t
     scene, params, state = box_gas(40, eps=0.9, mu=0.3, beta0=0.2, gravity=(0.0, -G))
     runs = [jaxgran.ed.simulate(scene, params, state, 0.02, record=jaxgran.ed.RECORDS, every=EVERY, progress=p)
             for p in (False, True)]
-    assert "100.0%" in capfd.readouterr().err
+    assert "100%" in capfd.readouterr().err
     (plain, rec), (shown, rec_shown) = runs
     assert rec["info"]["n_collisions"] > 100
     for f in ("x", "v", "omega"):
