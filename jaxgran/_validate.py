@@ -33,8 +33,7 @@ import jax.numpy as jnp
 from ._types import Params, Scene, Solver, State
 from ._walls import WALL_AXES, WALL_NAMES
 
-__all__ = ["is_concrete", "prepare", "check", "check_t_end", "check_params_values", "check_all",
-           "check_params", "check_scene", "check_state"]
+__all__ = ["is_concrete", "prepare", "check", "check_t_end", "check_params_values"]
 
 PARAM_RANGES = {"eps": (0.0, 1.0), "eps_wall": (0.0, 1.0), "mu": (0.0, math.inf), "mu_wall": (0.0, math.inf),
                 "beta0": (-1.0, 1.0), "beta0_wall": (-1.0, 1.0)}
@@ -325,27 +324,6 @@ def check_params_values(params: Params) -> None:
             raise ValueError(_param_msg(f, val, lo, hi)())
 
 
-def check_params(params: Params) -> None:
-    """The value checks of ``Params`` alone (the old name; ``prepare`` runs them all)."""
-    _types(None, params, None, None, need_solver=False)
-    _run_rules(_value_rules(None, params, None), traced_ok=False)
-
-
-def check_scene(scene: Scene) -> None:
-    """The checks of ``Scene`` alone (the old name; ``prepare`` runs them all)."""
-    _types(scene, None, None, None, need_solver=False)
-    _check_walls_and_gravity(scene)
-    _check_shapes(scene, None, None, batched=False, scalar_params=False)
-    _run_rules(_value_rules(scene, None, None), traced_ok=False)
-
-
-def check_state(scene: Scene, state: State) -> None:
-    """The checks of ``State`` against ``scene`` (the old name; ``prepare`` runs them all)."""
-    _types(scene, None, state, None, need_solver=False)
-    _check_shapes(scene, None, state, batched=False, scalar_params=False)
-    _run_rules(_value_rules(scene, None, state), traced_ok=False)
-
-
 def check_t_end(state: State, t_end) -> None:
     if isinstance(t_end, bool) or not isinstance(t_end, (int, float, np.floating, np.integer)):
         if not is_concrete(t_end):
@@ -357,8 +335,3 @@ def check_t_end(state: State, t_end) -> None:
         raise ValueError(f"t_end must be finite, got {t_end!r}")
     if is_concrete(state.t) and t_end < float(state.t):
         raise ValueError(f"t_end must be >= the state's time t = {float(state.t)!r} s, got {t_end!r}")
-
-
-def check_all(scene, params, state) -> None:
-    """Kept for callers of the old name: ``prepare`` without a solver or conversion."""
-    prepare(scene, params, state, need_solver=False)
