@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._types import _pytree, static
+from ._types import pytree_dataclass, static
 
 __all__ = ["ContactCache", "allocate", "build", "needs_rebuild", "rebuild_if_needed", "relative_drift", "OVERFLOW_CELL",
            "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
@@ -48,7 +48,7 @@ def describe_overflow(bits: int) -> str:
     return ", ".join(name for bit, name in _NAMES.items() if bits & bit) or "none"
 
 
-@_pytree
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class ContactCache:
     """Neighbour list, colouring and warm-start impulses (see module docstring).

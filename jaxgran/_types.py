@@ -32,7 +32,6 @@ def pytree_dataclass(cls):
     return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
 
 
-_pytree = pytree_dataclass   # the old private name, until _contacts.py imports the public one
 
 
 def _pytree_unchecked_unflatten(cls):

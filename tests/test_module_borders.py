@@ -9,9 +9,8 @@ import pytest
 
 PACKAGE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "jaxgran")
 
-# The CD step's files, being rewritten by the lead (issue 10): they may still cross the
-# border until that lands.  Remove a file from here once it is clean.
-NOT_YET = {"_contacts.py", "_solver.py", "_stepping.py", "_record.py"}
+# Files allowed to cross the border for now (none: every module is clean).
+NOT_YET = set()
 
 
 def _private(name):
