@@ -29,7 +29,7 @@ import numpy as np
 
 from ._types import pytree_dataclass, static
 
-__all__ = ["ContactCache", "allocate", "build", "needs_rebuild", "rebuild_if_needed", "relative_drift", "OVERFLOW_CELL",
+__all__ = ["ContactCache", "allocate", "build", "needs_rebuild", "rebuild_if_needed", "relative_drift", "relative_spread", "OVERFLOW_CELL",
            "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
            "describe_overflow"]
 
@@ -209,14 +209,18 @@ def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, col
                         max_per_cell=max_per_cell, color_rounds=color_rounds)
 
 
-def relative_drift(cache: ContactCache, x):
-    """Largest squared displacement since the last build, less the mean displacement:
-    pair distances change only by relative motion (walls are analytic), so a pile
-    falling as a block keeps its list; every pair distance has changed by less than
-    twice the root of this."""
-    d = x - cache.x_ref
+def relative_spread(d):
+    """Largest squared displacement in ``d`` (N, 2) less the mean displacement: pair
+    distances change only by relative motion (walls are analytic), by less than twice
+    the root of this."""
     d = d - jnp.mean(d, axis=0)
     return jnp.max(jnp.sum(d * d, axis=-1), initial=0.0)
+
+
+def relative_drift(cache: ContactCache, x):
+    """``relative_spread`` of the displacement since the last build: a pile falling as a
+    block keeps its list."""
+    return relative_spread(x - cache.x_ref)
 
 
 def needs_rebuild(cache: ContactCache, x):

@@ -17,7 +17,7 @@ import numpy as np
 from . import _contacts
 from . import _progress, _run
 from ._accuracy import warn_if_inaccurate
-from ._contacts import ContactCache, allocate, describe_overflow, rebuild_if_needed
+from ._contacts import ContactCache, allocate, describe_overflow, rebuild_if_needed, relative_spread
 from ._record import accumulate, empty_bins, step_observables
 from ._solver import compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum, wall_contacts
 from ._types import Params, Scene, Solver, State
@@ -128,9 +128,7 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     else:
         x_new, x_lo = x + move, cache.x_lo
 
-    step_d = x_new - x
-    step_d = step_d - jnp.mean(step_d, axis=0)            # relative motion, as for the rebuild
-    moved = jnp.max(jnp.sum(step_d * step_d, axis=-1), initial=0.0)
+    moved = relative_spread(x_new - x)                    # relative motion, as for the rebuild
     overflow = cache.overflow | jnp.where(moved > (0.5 * cache.skin) ** 2, _contacts.OVERFLOW_SKIN, 0)
     # warm start lasting contacts only: an impact does not repeat in the next step
     keep = lambda imp, c: jnp.where(imp.impact, 0, c)
