@@ -6,7 +6,7 @@ Precision: float32 by default; float64 when the user enables ``jax_enable_x64``
 """
 
 from ._contacts import (ContactCache, OVERFLOW_CELL, OVERFLOW_COLORS, OVERFLOW_DOMAIN,
-                        OVERFLOW_NEIGHBORS, OVERFLOW_SKIN, describe_overflow)
+                        OVERFLOW_NEIGHBORS, OVERFLOW_SKIN, Overflow, describe_overflow)
 from ._accuracy import OVERLAP_WARN, AccuracyWarning
 from ._law import collision
 from ._run import CD_RECORDABLE as RECORDABLE   # what jaxgran.simulate records (jaxgran.ed.RECORDS: also "contacts")
@@ -17,7 +17,7 @@ from ._validate import check
 __all__ = [
     "collision", "Params", "Scene", "Solver", "State", "Walls",
     "step", "rollout", "simulate", "init_contacts", "friction_on", "check", "AccuracyWarning", "OVERLAP_WARN",
-    "ContactCache", "ContactOverflowError", "RECORDABLE", "describe_overflow",
+    "ContactCache", "ContactOverflowError", "RECORDABLE", "Overflow", "describe_overflow",
     "OVERFLOW_CELL", "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
 ]
 __version__ = "0.1.0"

@@ -21,6 +21,7 @@ them and redoes a chunk with more room.  Nothing is dropped silently.
 from __future__ import annotations
 
 import dataclasses
+import enum
 from typing import Any
 
 import jax
@@ -29,23 +30,43 @@ import numpy as np
 
 from ._types import pytree_dataclass, static
 
-__all__ = ["ContactCache", "allocate", "build", "needs_rebuild", "rebuild_if_needed", "relative_drift", "relative_spread", "OVERFLOW_CELL",
+__all__ = ["ContactCache", "Overflow", "allocate", "build", "needs_rebuild", "rebuild_if_needed", "relative_drift", "relative_spread", "OVERFLOW_CELL",
            "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
-           "describe_overflow"]
+           "describe_overflow", "MAX_COLORS"]
 
-OVERFLOW_CELL = 1       # a cell held more than max_per_cell particles
-OVERFLOW_NEIGHBORS = 2  # a particle had more than max_neighbors candidates
-OVERFLOW_COLORS = 4     # the colouring needed more than max_colors colours or rounds
-OVERFLOW_SKIN = 8       # a particle moved more than skin/2 in one step (contacts may be missed)
-OVERFLOW_DOMAIN = 16    # the cell grid spans more cells than int32 keys can index
 
-_NAMES = {OVERFLOW_CELL: "cell list (max_per_cell)", OVERFLOW_NEIGHBORS: "neighbour list (max_neighbors)",
-          OVERFLOW_COLORS: "contact colouring (max_colors)", OVERFLOW_SKIN: "skin (a particle outran it in one step)",
-          OVERFLOW_DOMAIN: "cell grid (particles spread over too large a domain)"}
+class Overflow(enum.IntFlag):
+    """Which contact buffer overflowed (``ContactCache.overflow``, ``info["overflow"]``).
+
+    ``str(Overflow(bits))`` names them; inside JAX the bits are plain int32.
+    """
+    CELL = 1        # a cell held more than max_per_cell particles
+    NEIGHBORS = 2   # a particle had more than max_neighbors candidates
+    COLORS = 4      # the colouring needed more than max_colors colours or rounds
+    SKIN = 8        # a particle moved more than skin/2 in one step (contacts may be missed)
+    DOMAIN = 16     # the cell grid spans more cells than int32 keys can index
+
+    def __str__(self):
+        return ", ".join(_NAMES[bit] for bit in Overflow if self & bit) or "none"
+
+
+_NAMES = {Overflow.CELL: "cell list (max_per_cell)", Overflow.NEIGHBORS: "neighbour list (max_neighbors)",
+          Overflow.COLORS: "contact colouring (max_colors)", Overflow.SKIN: "skin (a particle outran it in one step)",
+          Overflow.DOMAIN: "cell grid (particles spread over too large a domain)"}
+
+# plain ints, for jnp.where inside traced code and for the public jaxgran.OVERFLOW_* names
+OVERFLOW_CELL, OVERFLOW_NEIGHBORS, OVERFLOW_COLORS, OVERFLOW_SKIN, OVERFLOW_DOMAIN = (int(b) for b in Overflow)
+
+MAX_COLORS = 32          # colours are bits of a uint32 mask in the colouring
+COLOR_ROUNDS = 24        # colouring rounds of a first build; the paper's pile needs about 10
+MAX_COLOR_ROUNDS = 1024  # past this many rounds (at MAX_COLORS colours) a colour overflow is an error
+EXACT_COUNT_N = 4000     # up to this many particles the neighbour count is measured pair by pair
+HEADROOM, SLACK = 1.5, 2  # a measured capacity c is sized to HEADROOM c + SLACK
 
 
 def describe_overflow(bits: int) -> str:
-    return ", ".join(name for bit, name in _NAMES.items() if bits & bit) or "none"
+    """The overflowed buffers named, e.g. ``"cell list (max_per_cell), skin (...)"``; ``"none"`` for 0."""
+    return str(Overflow(int(bits)))
 
 
 @pytree_dataclass
@@ -118,10 +139,13 @@ def _candidates(x, radius, skin, max_per_cell, max_neighbors):
     d2 = jnp.sum(d * d, axis=-1)
     cut = radius[:, None] + radius[cand] + skin
     mask = mask & (d2 < cut * cut) & (cand != jnp.arange(n)[:, None])
-    count = jnp.sum(mask, axis=1)
-    first = jnp.argsort(~mask, axis=1, stable=True)[:, :max_neighbors]
-    nbr = jnp.where(jnp.take_along_axis(mask, first, axis=1),
-                    jnp.take_along_axis(cand, first, axis=1), n).astype(jnp.int32)
+    # compact each row's hits, in order, into its first slots: a running count and a
+    # scatter (a sort along the rows cost more than the rest of the build)
+    slot = jnp.cumsum(mask, axis=1, dtype=jnp.int32) - 1
+    count = slot[:, -1] + 1
+    slot = jnp.where(mask, slot, max_neighbors)                 # misses and extras fall off the end
+    rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], slot.shape)
+    nbr = jnp.full((n, max_neighbors), n, jnp.int32).at[rows, slot].set(cand.astype(jnp.int32), mode="drop")
     bits = (jnp.where(over, OVERFLOW_CELL, 0) | jnp.where(jnp.any(count > max_neighbors), OVERFLOW_NEIGHBORS, 0)
             | jnp.where(domain_bad, OVERFLOW_DOMAIN, 0))
     return nbr, bits
@@ -145,8 +169,8 @@ def _color(nbr, max_colors, rounds):
     nb = jnp.where(valid, nbr, 0)
     rev = jnp.argmax(nbr[nb] == i[:, :, None], axis=2)          # slot of the edge in the partner's row
 
-    def one_round(carry, _):
-        colour, used = carry
+    def one_round(carry):
+        colour, used, k = carry
         unc = valid & (colour < 0)
         free = ~(used[:, None] | used[nb])
         low = jnp.where(unc, free & (~free + jnp.uint32(1)), jnp.uint32(0))
@@ -157,10 +181,16 @@ def _color(nbr, max_colors, rounds):
         c = jax.lax.population_count(low - jnp.uint32(1)).astype(jnp.int32)
         colour = jnp.where(win, c, colour)
         used = used | jnp.sum(jnp.where(win, low, jnp.uint32(0)), axis=1, dtype=jnp.uint32)
-        return (colour, used), None
+        return colour, used, k + 1
 
-    init = (jnp.full(nbr.shape, -1, jnp.int32), jnp.zeros((n,), jnp.uint32))
-    (colour, _), _ = jax.lax.scan(one_round, init, None, length=rounds)
+    # rounds stop once every edge has a colour (a round then changes nothing): the
+    # paper's pile needs about 10 of its 24
+    def more(carry):
+        colour, _, k = carry
+        return (k < rounds) & jnp.any(valid & (colour < 0))
+
+    init = (jnp.full(nbr.shape, -1, jnp.int32), jnp.zeros((n,), jnp.uint32), jnp.zeros((), jnp.int32))
+    colour, _, _ = jax.lax.while_loop(more, one_round, init)
     over = jnp.any(valid & ((colour < 0) | (colour >= max_colors)))
     return colour, over
 
@@ -171,10 +201,10 @@ def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_r
     nbr, bits = _candidates(x, radius, skin, max_per_cell, max_neighbors)
     colour, over = _color(nbr, max_colors, color_rounds)
     bits = bits | jnp.where(over, OVERFLOW_COLORS, 0)
-    cs = jnp.arange(max_colors, dtype=jnp.int32)
-    hit = colour[None, :, :] == cs[:, None, None]                      # (C, N, K)
-    partner = jnp.max(jnp.where(hit, nbr[None], -1), axis=2)
-    partner = jnp.where(partner < 0, n, partner).astype(jnp.int32)
+    # each edge to its colour's row; padding (colour -1) and overflowing colours fall off
+    rows = jnp.where(colour < 0, max_colors, colour)
+    i = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
+    partner = jnp.full((max_colors, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
     return partner, jnp.asarray(bits, jnp.int32)
 
 
@@ -277,7 +307,7 @@ def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None
     h = 2 * rs.max() + skin
     cells = np.floor((xs - xs.min(axis=0)) / h).astype(np.int64)
     _, occ = np.unique(cells[:, 1] * (cells[:, 0].max() + 1) + cells[:, 0], return_counts=True)
-    if len(xs) <= 4000:
+    if len(xs) <= EXACT_COUNT_N:
         d = xs[:, None, :] - xs[None, :, :]
         cut = rs[:, None] + rs[None, :] + skin
         nn = int(((np.sum(d * d, -1) < cut * cut).sum(1) - 1).max())
@@ -285,26 +315,26 @@ def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None
         nn = int(9 * occ.max())
 
     def size(fixed, measured, floor, prev, bit):
-        val = fixed if fixed is not None else max(floor, int(measured * 1.5) + 2)
+        val = fixed if fixed is not None else max(floor, int(measured * HEADROOM) + SLACK)
         if old is not None:
             val = max(val, 2 * prev if bits & bit else prev)
         return val
 
     k_cell = size(solver.max_per_cell, occ.max(), 4, old and old.max_per_cell, OVERFLOW_CELL)
     k_nbr = size(solver.max_neighbors, nn, 8, old and old.max_neighbors, OVERFLOW_NEIGHBORS)
-    rounds = 24 if old is None else old.color_rounds * (2 if bits & OVERFLOW_COLORS else 1)
+    rounds = COLOR_ROUNDS if old is None else old.color_rounds * (2 if bits & OVERFLOW_COLORS else 1)
     if solver.max_colors is not None:
         k_col = solver.max_colors
     else:
         # colour once with every colour available, then keep what was used plus
         # headroom: each colour is one dense pass per sweep, so unused ones cost time
-        trial = _build_jit(x, radius, n_walls, skin, k_nbr, k_cell, 32, rounds)
-        used = int(np.max(np.where(np.asarray(trial.partner) < len(xs), np.arange(32)[:, None], -1))) + 1
+        trial = _build_jit(x, radius, n_walls, skin, k_nbr, k_cell, MAX_COLORS, rounds)
+        used = int(np.max(np.where(np.asarray(trial.partner) < len(xs), np.arange(MAX_COLORS)[:, None], -1))) + 1
         k_col = used + 1      # one spare; a colour overflow regrows
     if old is not None:
         k_col = max(k_col, 2 * old.max_colors if bits & OVERFLOW_COLORS else old.max_colors)
-    k_col = min(32, k_col)
-    if bits & OVERFLOW_COLORS and old is not None and old.max_colors >= 32 and old.color_rounds >= 1024:
-        raise RuntimeError("the contact colouring needs more than 32 colours; the packing is too dense "
+    k_col = min(MAX_COLORS, k_col)
+    if bits & OVERFLOW_COLORS and old is not None and old.max_colors >= MAX_COLORS and old.color_rounds >= MAX_COLOR_ROUNDS:
+        raise RuntimeError(f"the contact colouring needs more than {MAX_COLORS} colours; the packing is too dense "
                            "for the colouring's bit masks (reduce Solver.skin)")
     return _build_jit(x, radius, n_walls, skin, k_nbr, k_cell, k_col, rounds, old=old)

@@ -21,10 +21,10 @@ velocity v+ = v_f + W P satisfies, at each contact,
     a separating neighbour into a composite body, and Newton restitution across a
     composite that was not moving rigidly creates energy (an elastic gas heats).
 
-Positions then move by x+ = x + dt (v + v+)/2 + (dt/2 - tau) dv_impact + dt w:
+Positions then move by x+ = x + dt (v + v+)/2 + (dt/2 - tau) dv_impact + dt v_split:
 the middle term puts each impact at its time of impact (so gradients see the
 impact time move with the initial conditions; a step-frozen impact gives the
-wrong derivative), and ``w`` is a pseudo-velocity (split impulse) that removes
+wrong derivative), and ``v_split`` is a pseudo-velocity (split impulse) that removes
 a fraction of any remaining overlap without touching the stored velocity, so
 overlap correction injects no kinetic energy.  It acts on every candidate pair,
 also those the velocity solve leaves out, and may close a predicted gap only up to
@@ -49,7 +49,7 @@ import jax.numpy as jnp
 
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
-__all__ = ["Contacts", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "WALL_NORMALS",
+__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "WALL_NORMALS",
            "compensated", "two_sum"]
 
 from ._walls import WALL_NORMALS  # noqa: E402 (inward unit normals, in the order of WALL_NAMES)
@@ -65,8 +65,8 @@ class Contacts(NamedTuple):
     gap: jax.Array       # surface separation at the start of the step, m (< 0: overlap)
     r: jax.Array         # radius of this slot's particle
     r_other: jax.Array   # radius of the partner (0 for walls)
-    wn: jax.Array        # normal inverse effective mass
-    wt: jax.Array        # tangential inverse effective mass
+    inv_mn: jax.Array    # normal inverse effective mass W_n, 1/kg
+    inv_mt: jax.Array    # tangential inverse effective mass W_t, 1/kg
     target_n: jax.Array  # normal velocity target
     target_t: jax.Array  # tangential velocity target (sticking)
     impact: jax.Array    # slot is an impact this step
@@ -130,14 +130,14 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     tau = jnp.where(impact, tau, 0)
     dc = d + vab * tau[..., None]
     n = _unit(dc, _dot(dc, dc))
-    wn, wt = inv_masses(mass[a], mass[b], q)
+    inv_mn, inv_mt = inv_masses(mass[a], mass[b], q)
     t = _tangent(n)
     un = _dot(vab, n)
     ut = _dot(vab, t) - (ra * omega[a] + rb * omega[b])
     zero = jnp.zeros_like(gap)
     tn, tt = _targets(un, ut, tau, impact, gap, zero, zero, params.eps, params.beta0, dt)
     sgn = jnp.where(is_a, 1.0, -1.0).astype(n.dtype)
-    return Contacts(p, valid, near, sgn[..., None] * n, gap, radius[i] + zero, radius[p], wn, wt,
+    return Contacts(p, valid, near, sgn[..., None] * n, gap, radius[i] + zero, radius[p], inv_mn, inv_mt,
                     tn, tt, impact, tau, un)
 
 
@@ -175,10 +175,10 @@ def wall_contacts(walls, skin, x, x_lo, v, omega, radius, mass, q, params, dt, v
     ``x_lo``: the low-order part of the positions (see ``compensated``)."""
     names = walls.present()
     n_p = x.shape[0]
-    normals = jnp.array([WALL_NORMALS[w] for w in names], x.dtype)              # (W, 2)
-    pos = jnp.array([getattr(walls, w) for w in names], x.dtype)                 # (W,)
-    coord = jnp.array([0 if w in ("left", "right") else 1 for w in names])
-    side = jnp.array([1.0 if w in ("left", "bottom") else -1.0 for w in names], x.dtype)
+    normals = jnp.array([WALL_NORMALS[name] for name in names], x.dtype)                # (W, 2)
+    pos = jnp.array([getattr(walls, name) for name in names], x.dtype)                   # (W,)
+    coord = jnp.array([0 if name in ("left", "right") else 1 for name in names])
+    side = jnp.array([1.0 if name in ("left", "bottom") else -1.0 for name in names], x.dtype)
     rel = x[:, coord].T - pos[:, None]                                            # (W, N)
     if compensated(x):
         rel = rel + x_lo[:, coord].T
@@ -189,8 +189,8 @@ def wall_contacts(walls, skin, x, x_lo, v, omega, radius, mass, q, params, dt, v
     ut = _dot(v[None], t) - radius[None, :] * omega[None, :]
     g = jnp.array(gravity, x.dtype)
     a_n, a_t = _dot(g, n), _dot(g, t)
-    wn, wt = inv_masses(mass, jnp.inf, q)
-    wn, wt = jnp.broadcast_to(wn, gap.shape), jnp.broadcast_to(wt, gap.shape)
+    inv_mn, inv_mt = inv_masses(mass, jnp.inf, q)
+    inv_mn, inv_mt = jnp.broadcast_to(inv_mn, gap.shape), jnp.broadcast_to(inv_mt, gap.shape)
     valid = near = gap < skin
     # time of impact under gravity: gap + un tau + a_n tau^2 / 2 = 0
     tau = jnp.where(gap <= 0, 0, _root(gap, un, 0.5 * a_n))
@@ -200,13 +200,23 @@ def wall_contacts(walls, skin, x, x_lo, v, omega, radius, mass, q, params, dt, v
     tn, tt = _targets(un, ut, tau, impact, gap, a_n, a_t, params.eps_wall, params.beta0_wall, dt)
     i = jnp.broadcast_to(jnp.arange(n_p, dtype=jnp.int32), gap.shape)
     r = jnp.broadcast_to(radius, gap.shape)
-    return Contacts(i, valid, near, n, gap, r, jnp.zeros_like(r), wn, wt, tn, tt, impact, tau, un)
+    return Contacts(i, valid, near, n, gap, r, jnp.zeros_like(r), inv_mn, inv_mt, tn, tt, impact, tau, un)
 
 
-def _pass(vel, omg, w, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, relax, dt, pair):
+class Solution(NamedTuple):
+    """What ``gauss_seidel`` returns."""
+    vel: jax.Array       # (N, 2) velocities at the end of the step, m/s
+    omega: jax.Array     # (N,) spins at the end of the step, rad/s
+    v_split: jax.Array   # (N, 2) pseudo-velocity of the overlap correction, m/s
+    impulses: tuple      # (pn, pt, wall_pn, wall_pt): pair (C, N) and wall (W, N) slot impulses, N s
+    residual: jax.Array  # largest velocity correction of the last sweep, m/s
+    sweeps: jax.Array    # sweeps done (int32)
+
+
+def _pass(vel, omg, v_split, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, relax, dt, pair):
     """One Gauss-Seidel pass over one colour (or one wall): every particle at once.
 
-    ``vel`` (N, 2), ``omg`` (N,) and ``w`` (N, 2): velocities, spins and the
+    ``vel`` (N, 2), ``omg`` (N,) and ``v_split`` (N, 2): velocities, spins and the
     pseudo-velocity of the overlap correction.  Returns them updated, the slot's
     new impulses and the largest velocity correction of the pass (m/s).
     """
@@ -216,32 +226,32 @@ def _pass(vel, omg, w, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, rela
     if friction:
         spin = c.r * omg + c.r_other * omg[c.partner] if pair else c.r * omg
         ut = _dot(dv, _tangent(n)) - spin
-        pn_new, pt_new = contact_impulse(un, ut, pn, pt, c.target_n, c.target_t, c.wn, c.wt, mu)
+        pn_new, pt_new = contact_impulse(un, ut, pn, pt, c.target_n, c.target_t, c.inv_mn, c.inv_mt, mu)
         pt_new = jnp.where(c.valid, pt_new, 0)
     else:
-        pn_new, pt_new = jnp.maximum(0, pn + (c.target_n - un) / c.wn), pt
+        pn_new, pt_new = jnp.maximum(0, pn + (c.target_n - un) / c.inv_mn), pt
     pn_new = jnp.where(c.valid, pn_new, 0)
     dpn = pn_new - pn
     # split impulse: remove part of the overlap predicted at the end of the step, and
     # never close a candidate's predicted gap beyond touching -- for every candidate, also
     # those left out of the velocity solve (a fast-separating overlapped pair could
     # otherwise be pushed into deeper overlap by its neighbours' corrections)
-    gap_end = (c.gap + 0.5 * dt * (c.un0 + un + c.wn * dpn)
-               + jnp.where(c.impact, 0.5 * dt - c.tau, 0) * c.wn * pn_new)
-    target_w = -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
-    dw = w - w[c.partner] if pair else w
-    qn_new = jnp.maximum(0, qn + (target_w - _dot(dw, n)) / c.wn)
+    gap_end = (c.gap + 0.5 * dt * (c.un0 + un + c.inv_mn * dpn)
+               + jnp.where(c.impact, 0.5 * dt - c.tau, 0) * c.inv_mn * pn_new)
+    target_split = -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
+    dv_split = v_split - v_split[c.partner] if pair else v_split
+    qn_new = jnp.maximum(0, qn + (target_split - _dot(dv_split, n)) / c.inv_mn)
     qn_new = jnp.where(c.near, qn_new, 0)
-    w = w + ((qn_new - qn) * inv_m)[:, None] * n
-    res = jnp.abs(dpn) * c.wn
+    v_split = v_split + ((qn_new - qn) * inv_m)[:, None] * n
+    res = jnp.abs(dpn) * c.inv_mn
     imp = dpn[:, None] * n
     if friction:
         dpt = pt_new - pt
-        res = jnp.maximum(res, jnp.abs(dpt) * c.wt)
+        res = jnp.maximum(res, jnp.abs(dpt) * c.inv_mt)
         imp = imp + dpt[:, None] * _tangent(n)
         omg = omg - c.r * dpt * inv_i
     vel = vel + inv_m[:, None] * imp
-    return vel, omg, w, pn_new, pt_new, qn_new, jnp.max(res, initial=0.0)
+    return vel, omg, v_split, pn_new, pt_new, qn_new, jnp.max(res, initial=0.0)
 
 
 def _extrapolate(vel, omg, cur, prev, beta, pairs, walls, params, inv_m, inv_i, friction):
@@ -253,14 +263,14 @@ def _extrapolate(vel, omg, cur, prev, beta, pairs, walls, params, inv_m, inv_i, 
         ypt = jnp.clip(pt + beta * (pt - ppt), -mu * ypn, mu * ypn) if friction else pt
         return ypn, ypt, jnp.sum(slot_impulse(c, ypn - pn, ypt - pt), axis=0), -jnp.sum(c.r * (ypt - pt), axis=0)
 
-    (pn, pt, wpn, wpt), (ppn, ppt, pwpn, pwpt) = cur, prev
+    (pn, pt, wall_pn, wall_pt), (ppn, ppt, prev_wall_pn, prev_wall_pt) = cur, prev
     pn, pt, dv, dom = one(pairs, pn, pt, ppn, ppt, params.mu)
     if walls is not None:
-        wpn, wpt, dv2, dom2 = one(walls, wpn, wpt, pwpn, pwpt, params.mu_wall)
+        wall_pn, wall_pt, dv2, dom2 = one(walls, wall_pn, wall_pt, prev_wall_pn, prev_wall_pt, params.mu_wall)
         dv, dom = dv + dv2, dom + dom2
     vel = vel + inv_m[:, None] * dv
     omg = omg + inv_i * dom if friction else omg
-    return vel, omg, (pn, pt, wpn, wpt)
+    return vel, omg, (pn, pt, wall_pn, wall_pt)
 
 
 def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params, mass, radius, q,
@@ -272,12 +282,11 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
     supports forward-mode derivatives but not reverse mode (``jax.grad``); with
     ``tol`` = 0 they are a fixed-length scan, differentiable both ways.
 
-    ``warm`` = (pn, pt, wpn, wpt), the warm-start impulses, already applied to
+    ``warm`` = (pn, pt, wall_pn, wall_pt), the warm-start impulses, already applied to
     ``vel``/``omg`` by the caller.  ``accelerate``: after sweep k < ``sweeps``
     the impulses are extrapolated by k/(k+3) of their last change (Nesterov) and
     projected back onto the cone; the last sweep (the cap, or the first below
-    ``tol``) is plain.  Returns (vel, omg,
-    w, impulses, residual, sweeps done), impulses = (pn, pt, wpn, wpt).
+    ``tol``) is plain.  Returns a ``Solution``.
     """
     inv_m = inv_mass(mass)
     inv_i = inv_m / (q * radius * radius)
@@ -285,38 +294,38 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
     qw = None if walls is None else jnp.zeros_like(walls.gap)
 
     def sweep(carry):
-        (vel, omg, w), (pn, pt, wpn, wpt), (qp, qw), _, k = carry
+        (vel, omg, v_split), (pn, pt, wall_pn, wall_pt), (qp, qw), _, k = carry
         res = jnp.zeros((), vel.dtype)
         if walls is not None:
             outs = []
             for j in range(walls.gap.shape[0]):
                 cj = jax.tree_util.tree_map(lambda a: a[j], walls)
-                vel, omg, w, a1, a2, a3, r = _pass(vel, omg, w, wpn[j], wpt[j], qw[j], cj, params.mu_wall,
+                vel, omg, v_split, a1, a2, a3, r = _pass(vel, omg, v_split, wall_pn[j], wall_pt[j], qw[j], cj, params.mu_wall,
                                                    inv_m, inv_i, friction, relax, dt, pair=False)
                 outs.append((a1, a2, a3))
                 res = jnp.maximum(res, r)
-            wpn, wpt, qw = (jnp.stack(z) for z in zip(*outs))
+            wall_pn, wall_pt, qw = (jnp.stack(z) for z in zip(*outs))
 
         def colour(cc, xs):
-            vel, omg, w, res = cc
+            vel, omg, v_split, res = cc
             c, pn_c, pt_c, q_c = xs
-            vel, omg, w, a1, a2, a3, r = _pass(vel, omg, w, pn_c, pt_c, q_c, c, params.mu,
+            vel, omg, v_split, a1, a2, a3, r = _pass(vel, omg, v_split, pn_c, pt_c, q_c, c, params.mu,
                                                inv_m, inv_i, friction, relax, dt, pair=True)
-            return (vel, omg, w, jnp.maximum(res, r)), (a1, a2, a3)
+            return (vel, omg, v_split, jnp.maximum(res, r)), (a1, a2, a3)
 
-        (vel, omg, w, res), (pn, pt, qp) = jax.lax.scan(colour, (vel, omg, w, res), (pairs, pn, pt, qp))
-        return (vel, omg, w), (pn, pt, wpn, wpt), (qp, qw), res, k + 1
+        (vel, omg, v_split, res), (pn, pt, qp) = jax.lax.scan(colour, (vel, omg, v_split, res), (pairs, pn, pt, qp))
+        return (vel, omg, v_split), (pn, pt, wall_pn, wall_pt), (qp, qw), res, k + 1
 
     if accelerate:
         plain = sweep
 
         def sweep(carry):
-            (vel, omg, w), cur, qs, res, k = plain(carry[:5])
+            (vel, omg, v_split), cur, qs, res, k = plain(carry[:5])
             kf = k.astype(vel.dtype)
             last = (k >= sweeps) | (res < tol) if tol > 0 else k >= sweeps
             beta = jnp.where(last, 0, kf / (kf + 3))
             vel, omg, y = _extrapolate(vel, omg, cur, carry[5], beta, pairs, walls, params, inv_m, inv_i, friction)
-            return (vel, omg, w), y, qs, res, k, cur
+            return (vel, omg, v_split), y, qs, res, k, cur
 
     big = jnp.asarray(jnp.inf, vel.dtype)
     init = ((vel, omg, jnp.zeros_like(vel)), warm, (qp, qw), big, jnp.zeros((), jnp.int32))
@@ -327,5 +336,5 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
         out = jax.lax.while_loop(lambda c: (c[4] < sweeps) & (c[3] >= tol), sweep, init)
     else:
         out, _ = jax.lax.scan(lambda c, _: (sweep(c), None), init, None, length=sweeps)
-    (vel, omg, w), imp, _, res, k = out[:5]
-    return vel, omg, w, imp, res, k
+    (vel, omg, v_split), imp, _, res, k = out[:5]
+    return Solution(vel, omg, v_split, imp, res, k)

@@ -31,6 +31,8 @@ from ._rest import fly, land, normal_speed, slide
 INF = math.inf
 # status codes returned by run()
 OK, COLLAPSE, EVENT_LIMIT, STALLED = 0, 1, 2, 3
+# STALLED: more than STALL_EVENTS + STALL_EVENTS_PER_PARTICLE * N events in a row at one time
+STALL_EVENTS, STALL_EVENTS_PER_PARTICLE = 1_000_000, 100
 # integer statistics
 N_PAIR, N_WALL, N_CROSS, N_STALE, N_EVENTS, N_TC, N_SMOOTH, N_LAND, N_ROLL = range(9)
 N_ISTAT = 9
@@ -217,8 +219,10 @@ def run(P, rest, cx, cy, head, nxt, prv, mask, shift, ev_t, ev_p, ev_c, count, l
         rest_force(P, rest, gx, gy, F)
     t_f = t
 
-    # a loop that stops advancing time is collapse even when no collision streak shows it
-    max_same = 1000000 + 100 * n
+    # a loop that stops advancing time is collapse even when no collision streak shows it:
+    # more than this many events without time advancing (a resting pile's legitimate
+    # simultaneous events are far fewer than 100 per particle)
+    max_same = STALL_EVENTS + STALL_EVENTS_PER_PARTICLE * n
     same = np.int64(loop[0])
     t_prev = loop[1]
     kout = 1
