@@ -14,9 +14,9 @@ engine.  The layout (NumPy arrays; K recording intervals, N particles):
   wall_impulse (K, 4, 2)        impulse of the particles on each wall per bin,
                                 walls in the order of ``WALL_NAMES``, kg m/s
   contact_frame, contact_i, contact_j (M,) int32, contact_n (M, 2),
-  contact_pn, contact_pt (M,)   the collisions of each bin summed per contact
-                                (record "contacts"; ED only so far: the CD
-                                engine rejects it, see ``CD_LACKS``)
+  contact_pn, contact_pt (M,)   the impulses of each bin summed per contact
+                                (record "contacts"; CD: every impulse, lasting
+                                contacts included; ED: its collisions only)
   info (dict)                   run statistics: always ``max_overlap`` (m) and
                                 ``wall_time_s`` (s), then the engine's own
 """
@@ -34,10 +34,10 @@ __all__ = ["RECORDABLE", "CD_LACKS", "CD_RECORDABLE", "STATE_KEYS", "CONTACT_KEY
            "whole", "check_duration", "TimeGrid", "time_grid", "bin_shape", "join_chunks", "assemble"]
 
 RECORDABLE = ("states", "impacts", "impulse", "wall_impulse", "contacts")
-"""The names a run's ``record=`` accepts (``jaxgran.ed.RECORDS``); the CD engine lacks ``CD_LACKS``."""
+"""The names a run's ``record=`` accepts (``jaxgran.ed.RECORDS``); the CD engine lacks ``CD_LACKS`` (none)."""
 
-CD_LACKS = ("contacts",)
-"""Names of ``RECORDABLE`` that ``jaxgran.simulate`` (CD) does not record yet: it raises ValueError."""
+CD_LACKS = ()
+"""Names of ``RECORDABLE`` that ``jaxgran.simulate`` (CD) does not record (it raises ValueError): none now."""
 
 CD_RECORDABLE = tuple(r for r in RECORDABLE if r not in CD_LACKS)
 """The names both engines record (``jaxgran.RECORDABLE``, what ``jaxgran.simulate`` accepts)."""

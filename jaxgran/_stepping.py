@@ -18,7 +18,7 @@ from . import _contacts
 from . import _progress, _run
 from ._accuracy import warn_if_inaccurate
 from ._contacts import ContactCache, allocate, describe_overflow, rebuild_if_needed, relative_spread
-from ._record import accumulate, empty_bins, step_observables
+from ._record import accumulate, contact_rows, empty_bins, join_contact_rows, record_overflow, step_observables
 from ._solver import compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum, wall_contacts
 from ._types import Params, Scene, Solver, State
 from ._validate import check_t_end, is_concrete, prepare
@@ -203,8 +203,10 @@ def _interval(scene, params, state, solver, friction, record, k):
     z = jnp.zeros((), state.x.dtype)
     worst0 = {"overflow": jnp.zeros((), jnp.int32), "max_overlap": z, "residual": z,
               "n_contacts": jnp.zeros((), jnp.int32), "sweeps": jnp.zeros((), jnp.int32)}
-    bins0 = empty_bins(record, scene, state.x.dtype)
+    bins0 = empty_bins(record, scene, state.x.dtype, state.contacts)
     (state, bins, worst), _ = jax.lax.scan(body, (state, bins0, worst0), None, length=k)
+    if "contacts" in record:
+        worst = dict(worst, overflow=worst["overflow"] | record_overflow(bins))
     return state, worst, bins
 
 
@@ -221,7 +223,10 @@ def rollout(scene: Scene, params: Params, state: State, solver: Solver, n_steps:
     (``init_contacts``) and ``info['overflow']`` checked by the caller
     (``simulate`` does both).  ``every`` (steps) is the recording interval and
     must divide ``n_steps``; ``record`` names what is recorded (see
-    ``simulate``).  ``checkpoint`` rematerialises each recording interval in the
+    ``simulate``): records hold the per-interval bins, (K, ...), and for
+    ``"contacts"`` the fixed-capacity tables of ``jaxgran._record`` (a dict
+    of (K, N, M...) arrays, active where ``partner < N``), which
+    ``simulate`` compacts into the flat ``contact_*`` arrays.  ``checkpoint`` rematerialises each recording interval in the
     backward pass, so gradient memory grows with the number of intervals, not
     steps.  Static: ``solver``, ``n_steps``, ``record``, ``every``.
     Concrete inputs are checked as ``jaxgran.check`` does; under ``jit``/
@@ -276,8 +281,13 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         ``"impulse"``: per-particle sums of |dP_n| per interval (K, N), kg m/s;
         ``"wall_impulse"``: impulse exerted by the particles on each wall per
           interval (K, 4, 2), walls ordered left, right, bottom, top.
-        (``"contacts"``, ``jaxgran.ed.simulate``'s per-contact impulses, is not
-        recorded by this engine yet: ValueError.)
+        ``"contacts"``: every contact (pair i < j, or particle-wall) that carried
+          an impulse in an interval, with its normal and its normal and
+          tangential impulse summed over the interval's steps (lasting contacts
+          included: a resting sphere's weight is in it), as the flat
+          ``contact_*`` arrays of ``jaxgran._run.CONTACT_KEYS`` (docs/outputs.md).
+          Its table holds ``max_neighbors`` partners per particle and interval;
+          more regrows the neighbour list and redoes the chunk.
       every: recording interval in s, a multiple of ``solver.dt`` (None: one
         interval, the whole run).  Bins cover [t0 + k every, t0 + (k+1) every).
       progress: a progress bar with the ETA (``tqdm.auto``: a widget in Jupyter,
@@ -388,7 +398,10 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         sub_steps += k * k_every * subs
         worst_overlap = max(worst_overlap, float(info["max_overlap"]))
         worst_res = max(worst_res, float(info["residual"]))
-        chunks.append(jax.tree_util.tree_map(np.asarray, rec))
+        rec = jax.tree_util.tree_map(np.asarray, rec)
+        if "contacts" in record:   # compacted per chunk: the fixed-capacity tables stay small on the host
+            rec["contacts"] = contact_rows(rec["contacts"], done, scene.walls.present(), dtype)
+        chunks.append(rec)
         start_state, floor = st, 1
         done += k
         pacer.done(k, n_int - done)
@@ -405,7 +418,8 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
             "max_substeps": most_subs}
     warn_if_inaccurate(info, scene.radius, solver.dt)
     states, bins = _run.join_chunks(chunks, record, state, scene.radius.shape[0])
-    return start_state, _run.assemble(record, grid.edges(), info, states=states, bins=bins)
+    contacts = join_contact_rows([c["contacts"] for c in chunks], dtype) if "contacts" in record else None
+    return start_state, _run.assemble(record, grid.edges(), info, states=states, bins=bins, contacts=contacts)
 
 
 def _pacer(chunk_steps, k_every, n):
