@@ -42,7 +42,9 @@ def test_both_engines_return_the_same_keys_shapes_and_info_statistics(runs):
     cd, ed = rec["cd"], rec["ed"]
     assert sorted(cd) == sorted(ed)
     for key in sorted(set(cd) - {"info"}):
-        assert np.shape(cd[key]) == np.shape(ed[key]), key
+        # the contact rows (M, ...): M is what each engine saw (CD also the lasting contacts)
+        same = slice(1, None) if key in _run.CONTACT_KEYS else slice(None)
+        assert np.shape(cd[key])[same] == np.shape(ed[key])[same], key
         assert np.asarray(cd[key]).dtype.kind == np.asarray(ed[key]).dtype.kind, key
     for name in _run.INFO_KEYS:
         assert isinstance(cd["info"][name], float) and isinstance(ed["info"][name], float), name
@@ -110,9 +112,15 @@ def test_an_event_driven_run_with_a_progress_bar_is_the_same_run_cut_at_output_t
     assert frames.min() >= 1 and frames.max() == 20 and len(frames) >= 15
 
 
-def test_the_contacts_record_is_in_the_contract_and_the_cd_engine_refuses_it_by_name():
+def test_the_contacts_record_is_in_the_contract_and_both_engines_record_it(runs):
     assert "contacts" in _run.RECORDABLE and "contacts" in jaxgran.ed.RECORDS
-    assert "contacts" not in jg.RECORDABLE   # what jaxgran.simulate records
-    scene, params, state = bouncing_ball(H0, eps=EPS)
-    with pytest.raises(ValueError, match="CD engine.*contacts"):
-        jg.simulate(scene, params, state, jg.Solver(dt=1e-5), T_END, record=("states", "contacts"), every=EVERY)
+    assert "contacts" in jg.RECORDABLE and _run.CD_LACKS == ()   # what jaxgran.simulate records
+    _, rec = runs
+    for engine in ("cd", "ed"):
+        assert set(_run.CONTACT_KEYS) <= set(rec[engine]), engine
+        # the impact at 10.1 ms: a floor contact in the interval (10, 11] ms, frame 11
+        floor = rec[engine]["contact_j"] == -3
+        assert 11 in rec[engine]["contact_frame"][floor].tolist(), engine
+    # a name an engine lacks is still refused by name
+    with pytest.raises(ValueError, match="the X engine.*contacts"):
+        _run.normalise_record(("states", "contacts"), lacks=("contacts",), engine="the X engine")

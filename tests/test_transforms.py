@@ -101,7 +101,7 @@ def test_zero_gravity_and_unrequested_observables_cost_nothing():
     state = jg.init_contacts(scene, state, solver)
     base = lowered_size(scene, params, state, solver)
     weightless = lowered_size(scene.replace(gravity=(0.0, 0.0)), params, state, solver)
-    everything = lowered_size(scene, params, state, solver, record=("impacts", "impulse", "wall_impulse"))
+    everything = lowered_size(scene, params, state, solver, record=("impacts", "impulse", "wall_impulse", "contacts"))
     assert weightless < base
     assert everything > base
 
