@@ -9,7 +9,7 @@ from ._contacts import (ContactCache, OVERFLOW_CELL, OVERFLOW_COLORS, OVERFLOW_D
                         OVERFLOW_NEIGHBORS, OVERFLOW_SKIN, describe_overflow)
 from ._accuracy import OVERLAP_WARN, AccuracyWarning
 from ._law import collision
-from ._run import CD_RECORDABLE as RECORDABLE   # what jaxgran.simulate records (jaxgran.ed.RECORDS: also "contacts")
+from ._run import CD_RECORDABLE as RECORDABLE   # what jaxgran.simulate records (= jaxgran.ed.RECORDS)
 from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout, simulate, step
 from ._types import Params, Scene, Solver, State, Walls
 from ._validate import check

@@ -43,7 +43,7 @@ def _need_contacts(records):
     if missing:
         raise MissingRecordError(
             f"records has no {missing[0]!r} (record \"contacts\": pass record=(..., \"contacts\") to "
-            f"jaxgran.ed.simulate); it has {sorted(records)}")
+            f"jaxgran.simulate or jaxgran.ed.simulate); it has {sorted(records)}")
     return {k: np.asarray(records[k]) for k in CONTACT_KEYS}
 
 
@@ -218,7 +218,8 @@ def coordination(records, scene, frame: int, *, walls: bool = True, min_contacts
     at ``frame`` with a normal impulse above ``min_impulse`` (kg m/s), a pair
     counting for both partners, a wall contact for its particle if ``walls``.
     (For the event-driven engine these are the partners collided with during
-    the interval.)
+    the interval; for contact dynamics every contact that carried an impulse,
+    lasting contacts included.)
 
     Z = sum_i z_i / N over all N particles.  Rattlers -- particles with fewer
     than ``min_contacts`` contacts, which carry no load -- are removed

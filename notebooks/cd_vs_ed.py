@@ -170,8 +170,9 @@ for e in (1.0, 0.9, 0.5):
 # ## 3. The paper's pile in both engines
 #
 # The same relaxed pile (`scenes.falling_pile`, preset (b), bottom removed at t = 0) run by
-# both engines, recording every millisecond.  ED also records its collisions as contacts
-# (`record=(..., "contacts")`), which gives the force network.
+# both engines, recording every millisecond, with the contacts (`record=(..., "contacts")`):
+# ED records its collisions, CD every contact impulse of its steps (lasting contacts too),
+# which gives each engine's force network.
 
 # %%
 N = 120 if SMOKE else scenes.PAPER_N
@@ -180,7 +181,8 @@ scene, params, state = scenes.falling_pile("b", n=N)
 f_ed, rec_ed = ed.simulate(scene, params, state, T_END, tc=1e-5, record=paper.RECORD + ("contacts",),
                            every=1e-3)
 print(f"ED: {rec_ed['info']['n_collisions']} collisions in {rec_ed['info']['wall_time_s']:.1f} s")
-f_cd, rec_cd = jg.simulate(scene, params, state, jg.Solver(dt=1e-5, sweeps=20), T_END, record=paper.RECORD,
+f_cd, rec_cd = jg.simulate(scene, params, state, jg.Solver(dt=1e-5, sweeps=20), T_END,
+                           record=paper.RECORD + ("contacts",),
                            every=1e-3, progress=not SMOKE)
 print(f"CD: max overlap {rec_cd['info']['max_overlap']:.2e} m")
 
@@ -213,14 +215,20 @@ plotting.show(axes, "pile_cd_vs_ed")
 # closer than `tc`.  The momentum transfer rate (impulse per time, in particle weights)
 # compares the two without counting collisions, which the engines define differently.
 #
-# ## 4. Force network and coordination (ED collisions of the last millisecond)
+# ## 4. Force network and coordination (the last millisecond)
+#
+# ED's network is its collisions; CD's holds every contact that carried an impulse,
+# the lasting ones included (the weight a resting contact carries is in CD's record, and
+# in ED's only where ED carries it by collisions: docs/outputs.md).
 
 # %%
 k = len(rec_ed["t"]) - 1
 ax = plotting.force_chains(scene, rec_ed, k)
 plotting.show(ax, "force_chains_ed")
 z = analysis.coordination(rec_ed, scene, k)
-print(f"collision partners per sphere in the last ms: Z = {z['Z']:.2f}, without rattlers "
+print(f"ED collision partners per sphere in the last ms: Z = {z['Z']:.2f}, without rattlers "
       f"{z['Z_no_rattlers']:.2f} ({int(z['rattlers'].sum())} rattlers)")
-if "contact_i" in rec_cd:       # the CD engine's contact record, where this jaxgran has it
-    plotting.show(plotting.force_chains(scene, rec_cd, k), "force_chains_cd")
+plotting.show(plotting.force_chains(scene, rec_cd, k), "force_chains_cd")
+z = analysis.coordination(rec_cd, scene, k)
+print(f"CD contacts per sphere in the last ms: Z = {z['Z']:.2f}, without rattlers "
+      f"{z['Z_no_rattlers']:.2f} ({int(z['rattlers'].sum())} rattlers)")

@@ -159,8 +159,7 @@ plotting.show(ax, "quickstart_sweep", OUT)
 # size); `io.export_xyz` writes extended XYZ for OVITO; `plotting.animate` makes a movie
 # (inline in a notebook).  `jaxgran.analysis` has packing fraction, velocity and
 # granular-temperature profiles along the channel, coordination numbers and stress
-# tensors (these two from the contact record of `jaxgran.ed.simulate(...,
-# record=(..., "contacts"))`).
+# tensors (these two from the contact record, `record=(..., "contacts")` in either engine).
 
 # %%
 vtk = io.export_vtk(os.path.join(OUT, "paraview", "run"), scene, rec)

@@ -10,8 +10,8 @@ and numba, float64, one parameter set per run.
 
 numba is imported on first use of an engine name (``simulate``, ``collide``, the
 errors), so that ``EDState``, the engine's checkpoint, loads without it.  ``RECORDS``
-is ``jaxgran._run.RECORDABLE``: ``jaxgran.RECORDABLE`` (both engines record those
-names into the same layout) and "contacts", which only ED records so far.
+is ``jaxgran._run.RECORDABLE``, the same as ``jaxgran.RECORDABLE``: both engines
+record those names into the same layout.
 """
 
 from .._run import RECORDABLE as RECORDS

@@ -66,7 +66,7 @@ def simulate(scene: Scene, params: Params, state: State, t_end, *, tc=1e-5, tc_s
              collisions (every few tc) does not rest on the floor: it goes on
              with TC micro-collisions, as without resting contacts.
     record:  names among "states", "impacts", "impulse", "wall_impulse", "contacts"
-             (``RECORDS``; "contacts" is ED's alone so far).
+             (``RECORDS``, the same as ``jaxgran.RECORDABLE``).
     every:   output and bin interval, s; (t_end - t) / every must be a whole
              number (``jaxgran._run.time_grid``).  None: one interval, the whole
              run (states at t and t_end), as in ``jaxgran.simulate``.
