@@ -81,9 +81,14 @@ def _merge(acc, step):
     free_rank = jnp.cumsum(free, axis=1, dtype=jnp.int32) - 1
     place = new[:, :, None] & free[None] & (free_rank[None] == rank[:, :, None])
     over = jnp.any(new & (rank >= jnp.sum(free, axis=1, dtype=jnp.int32)[None]))
-    hit = (match | place)[..., None]
+    hit = match | place
     partner = jnp.where(jnp.any(place, axis=0), jnp.max(jnp.where(place, p[:, :, None], -1), axis=0), part)
-    add = lambda key: acc[key] + jnp.sum(jnp.where(hit, step[key][:, :, None, :], 0), axis=0)
+    # the one slot (colour) feeding each entry, C for none: a gather, not a (C, N, M, 2) sum
+    n_col = p.shape[0]
+    src = jnp.where(jnp.any(hit, axis=0), jnp.argmax(hit, axis=0), n_col)                  # (N, M)
+    rows = jnp.arange(n, dtype=jnp.int32)[:, None]
+    pad = lambda a: jnp.concatenate([a, jnp.zeros_like(a[:1])])
+    add = lambda key: acc[key] + pad(step[key])[src, rows]
     return {"partner": partner, "impulse": add("impulse"), "normal": add("normal"),
             "wall_pn": acc["wall_pn"] + step["wall_pn"], "wall_pt": acc["wall_pt"] + step["wall_pt"],
             "overflow": acc["overflow"] | jnp.where(over, OVERFLOW_NEIGHBORS, 0).astype(jnp.int32)}
