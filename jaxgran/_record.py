@@ -68,27 +68,29 @@ def _merge(acc, step):
     """Add one step's pair slots (C, N) into the interval's table (N, M) by partner.
 
     A slot whose partner is already in row i adds to that entry; new partners take
-    the row's free entries in order.  Each row holds a partner once and each
-    colour a pair once, so at most one slot meets an entry and the sums are exact
-    whatever the slot layout (which changes when the neighbour list is rebuilt)."""
+    the row's next free entries (a row's entries fill from the left and are never
+    freed within an interval).  Each row holds a partner once and each colour a
+    pair once, so at most one slot meets an entry and the sums are exact whatever
+    the slot layout (which changes when the neighbour list is rebuilt)."""
     part = acc["partner"]
-    n = part.shape[0]
+    n, m = part.shape
     p, mask = step["partner"], step["mask"]
-    match = (part[None] == p[:, :, None]) & mask[:, :, None]                  # (C, N, M)
-    new = mask & ~jnp.any(match, axis=2)
-    rank = jnp.cumsum(new, axis=0, dtype=jnp.int32) - 1                        # among row i's new partners
-    free = part == n
-    free_rank = jnp.cumsum(free, axis=1, dtype=jnp.int32) - 1
-    place = new[:, :, None] & free[None] & (free_rank[None] == rank[:, :, None])
-    over = jnp.any(new & (rank >= jnp.sum(free, axis=1, dtype=jnp.int32)[None]))
-    hit = match | place
-    partner = jnp.where(jnp.any(place, axis=0), jnp.max(jnp.where(place, p[:, :, None], -1), axis=0), part)
-    # the one slot (colour) feeding each entry, C for none: a gather, not a (C, N, M, 2) sum
     n_col = p.shape[0]
-    src = jnp.where(jnp.any(hit, axis=0), jnp.argmax(hit, axis=0), n_col)                  # (N, M)
+    match = (part[None] == p[:, :, None]) & mask[:, :, None]                  # (C, N, M)
+    found = jnp.any(match, axis=2)
+    new = mask & ~found
+    count = jnp.sum(part < n, axis=1, dtype=jnp.int32)                        # entries used in row i
+    slot = count[None] + jnp.cumsum(new, axis=0, dtype=jnp.int32) - 1          # the next free ones, in order
+    over = jnp.any(new & (slot >= m))
+    dest = jnp.where(found, jnp.argmax(match, axis=2).astype(jnp.int32), slot)
+    dest = jnp.where(mask & (dest < m), dest, m)                               # (C, N); m: none
+    hit = dest[:, :, None] == jnp.arange(m, dtype=jnp.int32)                   # (C, N, M)
+    # the one slot (colour) feeding each entry, C for none: gathers, not sums over colours
+    src = jnp.where(jnp.any(hit, axis=0), jnp.argmax(hit, axis=0), n_col)     # (N, M)
     rows = jnp.arange(n, dtype=jnp.int32)[:, None]
-    pad = lambda a: jnp.concatenate([a, jnp.zeros_like(a[:1])])
-    add = lambda key: acc[key] + pad(step[key])[src, rows]
+    pad = lambda a, fill: jnp.concatenate([a, jnp.full_like(a[:1], fill)])
+    partner = jnp.where(src < n_col, pad(p, n)[src, rows], part)
+    add = lambda key: acc[key] + pad(step[key], 0)[src, rows]
     return {"partner": partner, "impulse": add("impulse"), "normal": add("normal"),
             "wall_pn": acc["wall_pn"] + step["wall_pn"], "wall_pt": acc["wall_pt"] + step["wall_pt"],
             "overflow": acc["overflow"] | jnp.where(over, OVERFLOW_NEIGHBORS, 0).astype(jnp.int32)}
