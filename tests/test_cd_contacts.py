@@ -225,3 +225,45 @@ def test_force_chains_draws_a_cd_run_with_widths_proportional_to_the_normal_impu
     np.testing.assert_allclose(widths, 4.0 * c["contact_pn"] / c["contact_pn"].max(), rtol=1e-6)
     import matplotlib.pyplot as plt
     plt.close(ax.figure)
+
+
+def _step_slots(partner, pn):
+    """One step's pair slots (C, N) for ``_record``'s table: normal +x, no tangential part."""
+    partner = np.asarray(partner, np.int32)
+    pn = np.asarray(pn, np.float32)
+    i = np.arange(partner.shape[1])[None]
+    n = np.broadcast_to(np.array([1.0, 0.0], np.float32), pn.shape + (2,))
+    return {"partner": partner, "mask": (partner > i) & (pn > 0), "impulse": pn[..., None] * n,
+            "normal": pn[..., None] * n, "wall_pn": np.zeros((0, 4), np.float32),
+            "wall_pt": np.zeros((0, 4), np.float32)}
+
+
+def test_the_contacts_table_sums_by_partner_whatever_the_slot_and_flags_a_full_row():
+    from jaxgran import _contacts, _record
+
+    scene = jg.Scene(radius=np.full(4, 5e-4), mass=np.full(4, 1e-6), walls=jg.Walls())
+    cache = type("Cache", (), {"max_neighbors": 2})()
+    acc = _record.empty_bins(("contacts",), scene, np.float32, cache)["contacts"]
+    # step 1: pair (0, 1) in colour 0; step 2 (after a rebuild): the same pair in colour 1,
+    # and (0, 2) new in colour 0; pairs seen from the higher index (1, 0) do not count
+    acc = _record.accumulate({"contacts": acc}, {"contacts": _step_slots([[1, 0, 4, 4], [4, 4, 4, 4]],
+                                                                           [[1.0, 1.0, 0, 0], [0, 0, 0, 0]])})
+    acc = _record.accumulate(acc, {"contacts": _step_slots([[2, 4, 0, 4], [1, 0, 4, 4]],
+                                                           [[3.0, 0, 3.0, 0], [2.0, 2.0, 0, 0]])})
+    t = acc["contacts"]
+    assert np.asarray(t["partner"])[0].tolist() == [1, 2] and np.all(np.asarray(t["partner"])[1:] == 4)
+    np.testing.assert_array_equal(np.asarray(t["impulse"])[0, :, 0], [3.0, 3.0])
+    assert int(t["overflow"]) == 0
+    rows = _record.contact_rows(_one_interval(t), 0, ())
+    assert rows["contact_i"].tolist() == [0, 0] and rows["contact_j"].tolist() == [1, 2]
+    np.testing.assert_allclose(rows["contact_pn"], [3.0, 3.0])
+    # a third partner of particle 0 in the interval: no room in a row of 2, the overflow bit
+    # that makes simulate regrow max_neighbors and redo the chunk
+    full = _record.accumulate(acc, {"contacts": _step_slots([[3, 4, 4, 4], [4, 4, 4, 4]],
+                                                            [[1.0, 0, 0, 0], [0, 0, 0, 0]])})["contacts"]
+    assert int(full["overflow"]) == _contacts.OVERFLOW_NEIGHBORS
+
+
+def _one_interval(table):
+    """One interval's table with a leading K = 1 axis, as rollout returns it."""
+    return {k: np.asarray(v)[None] for k, v in table.items()}
