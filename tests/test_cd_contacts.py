@@ -239,16 +239,19 @@ def _step_slots(partner, pn):
 
 
 def test_the_contacts_table_sums_by_partner_whatever_the_slot_and_flags_a_full_row():
+    import jax
+
     from jaxgran import _contacts, _record
 
+    accumulate = jax.jit(_record.accumulate)     # one small program for the three steps
     scene = jg.Scene(radius=np.full(4, 5e-4), mass=np.full(4, 1e-6), walls=jg.Walls())
     cache = type("Cache", (), {"max_neighbors": 2})()
     acc = _record.empty_bins(("contacts",), scene, np.float32, cache)["contacts"]
     # step 1: pair (0, 1) in colour 0; step 2 (after a rebuild): the same pair in colour 1,
     # and (0, 2) new in colour 0; pairs seen from the higher index (1, 0) do not count
-    acc = _record.accumulate({"contacts": acc}, {"contacts": _step_slots([[1, 0, 4, 4], [4, 4, 4, 4]],
+    acc = accumulate({"contacts": acc}, {"contacts": _step_slots([[1, 0, 4, 4], [4, 4, 4, 4]],
                                                                            [[1.0, 1.0, 0, 0], [0, 0, 0, 0]])})
-    acc = _record.accumulate(acc, {"contacts": _step_slots([[2, 4, 0, 4], [1, 0, 4, 4]],
+    acc = accumulate(acc, {"contacts": _step_slots([[2, 4, 0, 4], [1, 0, 4, 4]],
                                                            [[3.0, 0, 3.0, 0], [2.0, 2.0, 0, 0]])})
     t = acc["contacts"]
     assert np.asarray(t["partner"])[0].tolist() == [1, 2] and np.all(np.asarray(t["partner"])[1:] == 4)
@@ -259,7 +262,7 @@ def test_the_contacts_table_sums_by_partner_whatever_the_slot_and_flags_a_full_r
     np.testing.assert_allclose(rows["contact_pn"], [3.0, 3.0])
     # a third partner of particle 0 in the interval: no room in a row of 2, the overflow bit
     # that makes simulate regrow max_neighbors and redo the chunk
-    full = _record.accumulate(acc, {"contacts": _step_slots([[3, 4, 4, 4], [4, 4, 4, 4]],
+    full = accumulate(acc, {"contacts": _step_slots([[3, 4, 4, 4], [4, 4, 4, 4]],
                                                             [[1.0, 0, 0, 0], [0, 0, 0, 0]])})["contacts"]
     assert int(full["overflow"]) == _contacts.OVERFLOW_NEIGHBORS
 
