@@ -47,7 +47,7 @@ def prepare(scene, params, state, solver):
     pairs = _solver.pair_contacts(cache, *args)
     walls = _solver.wall_contacts(scene.walls, cache.skin, x, cache.x_lo, *args[1:], scene.gravity)
     warm = (jnp.where(pairs.valid, cache.pn, 0), jnp.where(pairs.valid, cache.pt, 0),
-            jnp.where(walls.valid, cache.wpn, 0), jnp.where(walls.valid, cache.wpt, 0))
+            jnp.where(walls.valid, cache.wall_pn, 0), jnp.where(walls.valid, cache.wall_pt, 0))
     dv, dw = _apply(pairs, warm[0], warm[1], scene.mass, scene.radius, scene.q)
     dv2, dw2 = _apply(walls, warm[2], warm[3], scene.mass, scene.radius, scene.q)
     v0 = v + jnp.asarray(scene.gravity, x.dtype) * solver.dt + dv + dv2
@@ -169,9 +169,9 @@ def bench(label, n, v_rms, delta, quick):
 
     # --- same solution?
     for s in (1, 200):
-        _, _, _, (pn, pt, wpn, wpt), _, _ = jax.jit(gs(s))(*gs_args)
-        jn = np.concatenate([np.asarray(wpn)[slots[0]], np.asarray(pn)[slots[1]]])
-        jt = np.concatenate([np.asarray(wpt)[slots[0]], np.asarray(pt)[slots[1]]])
+        _, _, _, (pn, pt, wall_pn, wall_pt), _, _ = jax.jit(gs(s))(*gs_args)
+        jn = np.concatenate([np.asarray(wall_pn)[slots[0]], np.asarray(pn)[slots[1]]])
+        jt = np.concatenate([np.asarray(wall_pt)[slots[0]], np.asarray(pt)[slots[1]]])
         bn, bt = run_numba(cl, v0n, w0n, inv_m, inv_i, s)
         en = np.max(np.abs(jn - bn)) / np.max(np.abs(bn))
         et = np.max(np.abs(jt - bt)) / np.max(np.abs(bn))

@@ -76,7 +76,7 @@ class ContactCache:
 
     partner:  (C, N) int32, the partner of particle i in colour c, N for none.
     pn, pt:   (C, N) normal and tangential impulses of the last step, per slot.
-    wpn, wpt: (W, N) the same for the W present walls.
+    wall_pn, wall_pt: (W, N) the same for the W present walls.
     x_ref:    (N, 2) positions at the last build.
     overflow: int32 bit mask of the last build (``OVERFLOW_*``).
     x_lo:     (N, 2) the low-order part of the positions, x = state.x + x_lo,
@@ -86,8 +86,8 @@ class ContactCache:
     partner: Any
     pn: Any
     pt: Any
-    wpn: Any
-    wpt: Any
+    wall_pn: Any
+    wall_pt: Any
     x_ref: Any
     overflow: Any
     x_lo: Any
@@ -227,14 +227,14 @@ def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, col
     dtype = x.dtype
     if old is None:
         pn = pt = jnp.zeros((max_colors, n), dtype)
-        wpn = wpt = jnp.zeros((n_walls, n), dtype)
+        wall_pn = wall_pt = jnp.zeros((n_walls, n), dtype)
     else:
         # warm start by contact identity: same pair, whatever its new colour
         src = _warm_source(old.partner, partner)
         pn, pt = _carry(old.pn, src), _carry(old.pt, src)
-        wpn, wpt = old.wpn, old.wpt
+        wall_pn, wall_pt = old.wall_pn, old.wall_pt
     x_lo = jnp.zeros_like(x) if old is None else old.x_lo
-    return ContactCache(partner=partner, pn=pn, pt=pt, wpn=wpn, wpt=wpt, x_ref=x,
+    return ContactCache(partner=partner, pn=pn, pt=pt, wall_pn=wall_pn, wall_pt=wall_pt, x_ref=x,
                         overflow=bits, x_lo=x_lo, skin=skin, max_neighbors=max_neighbors,
                         max_per_cell=max_per_cell, color_rounds=color_rounds)
 

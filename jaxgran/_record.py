@@ -96,24 +96,24 @@ def _merge(acc, step):
             "overflow": acc["overflow"] | jnp.where(over, OVERFLOW_NEIGHBORS, 0).astype(jnp.int32)}
 
 
-def step_observables(record, scene, pairs, walls, pn, pt, wpn, wpt):
+def step_observables(record, scene, pairs, walls, pn, pt, wall_pn, wall_pt):
     """Per-step contributions to the requested bins (pairs count for both particles)."""
     obs = {}
     if "impacts" in record:
         hits = jnp.sum(pairs.impact & (pn > 0), axis=0, dtype=jnp.int32)
         if walls is not None:
-            hits = hits + jnp.sum(walls.impact & (wpn > 0), axis=0, dtype=jnp.int32)
+            hits = hits + jnp.sum(walls.impact & (wall_pn > 0), axis=0, dtype=jnp.int32)
         obs["impacts"] = hits
     if "impulse" in record:
         tot = jnp.sum(pn, axis=0)
         if walls is not None:
-            tot = tot + jnp.sum(wpn, axis=0)
+            tot = tot + jnp.sum(wall_pn, axis=0)
         obs["impulse"] = tot
     if "wall_impulse" in record:
         rows = []
         present = scene.walls.present()
         # the particles push each wall with minus the impulses they receive from it
-        on_walls = -jnp.sum(slot_impulse(walls, wpn, wpt), axis=1) if walls is not None else None
+        on_walls = -jnp.sum(slot_impulse(walls, wall_pn, wall_pt), axis=1) if walls is not None else None
         for name in WALL_NAMES:
             rows.append(on_walls[present.index(name)] if name in present else jnp.zeros((2,), pn.dtype))
         obs["wall_impulse"] = jnp.stack(rows)
@@ -122,7 +122,7 @@ def step_observables(record, scene, pairs, walls, pn, pt, wpn, wpt):
         # a pair once, from its lower index (both slots hold the same impulse, opposite)
         obs["contacts"] = {"partner": pairs.partner, "mask": (pairs.partner > i) & ((pn > 0) | (pt != 0)),
                            "impulse": slot_impulse(pairs, pn, pt), "normal": pn[..., None] * pairs.n,
-                           "wall_pn": wpn, "wall_pt": wpt}
+                           "wall_pn": wall_pn, "wall_pt": wall_pt}
     return obs
 
 
@@ -142,8 +142,8 @@ def contact_rows(table, first_frame: int, walls_present, dtype=None) -> dict:
     norm = np.linalg.norm(ns, axis=1, keepdims=True)
     nh = np.divide(ns, norm, out=np.zeros_like(ns), where=norm > 0)
     th = np.stack([-nh[:, 1], nh[:, 0]], axis=1)
-    wpn, wpt = np.asarray(table["wall_pn"], np.float64), np.asarray(table["wall_pt"], np.float64)
-    kw, w, iw = np.nonzero((wpn > 0) | (wpt != 0))
+    wall_pn, wall_pt = np.asarray(table["wall_pn"], np.float64), np.asarray(table["wall_pt"], np.float64)
+    kw, w, iw = np.nonzero((wall_pn > 0) | (wall_pt != 0))
     codes = np.array([-1 - WALL_NAMES.index(name) for name in walls_present], np.int64)
     normals = np.array([WALL_NORMALS[name] for name in walls_present], np.float64).reshape(-1, 2)
     frame = np.concatenate([k, kw]) + first_frame + 1
@@ -152,8 +152,8 @@ def contact_rows(table, first_frame: int, walls_present, dtype=None) -> dict:
     order = np.lexsort((jj, ii, frame))
     rows = {"contact_frame": frame, "contact_i": ii, "contact_j": jj,
             "contact_n": np.concatenate([nh, normals[w]]),
-            "contact_pn": np.concatenate([np.sum(p * nh, axis=1), wpn[kw, w, iw]]),
-            "contact_pt": np.concatenate([np.sum(p * th, axis=1), wpt[kw, w, iw]])}
+            "contact_pn": np.concatenate([np.sum(p * nh, axis=1), wall_pn[kw, w, iw]]),
+            "contact_pt": np.concatenate([np.sum(p * th, axis=1), wall_pt[kw, w, iw]])}
     kinds = {"contact_frame": np.int32, "contact_i": np.int32, "contact_j": np.int32}
     return {key: rows[key][order].astype(kinds.get(key, dtype)) for key in CONTACT_KEYS}
 

@@ -100,17 +100,17 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     vf = v + jnp.asarray(gravity, x.dtype) * dt if has_gravity else v
     pn = jnp.where(pairs.valid, cache.pn, 0)
     pt = jnp.where(pairs.valid, cache.pt, 0) if friction else jnp.zeros_like(cache.pn)
-    wpn = jnp.where(walls.valid, cache.wpn, 0) if n_walls else cache.wpn
-    wpt = (jnp.where(walls.valid, cache.wpt, 0) if friction else jnp.zeros_like(cache.wpt)) if n_walls else cache.wpt
+    wall_pn = jnp.where(walls.valid, cache.wall_pn, 0) if n_walls else cache.wall_pn
+    wall_pt = (jnp.where(walls.valid, cache.wall_pt, 0) if friction else jnp.zeros_like(cache.wall_pt)) if n_walls else cache.wall_pt
     dv, dw = _apply(pairs, pn, pt, mass, radius, q)
     if n_walls:
-        dv2, dw2 = _apply(walls, wpn, wpt, mass, radius, q)
+        dv2, dw2 = _apply(walls, wall_pn, wall_pt, mass, radius, q)
         dv, dw = dv + dv2, dw + dw2
     v0 = vf + dv
     w0 = omega + dw if friction else omega
 
-    vel, omg, wpseudo, (pn, pt, wpn, wpt), res, nsweeps = gauss_seidel(
-        v0, w0, pairs, walls, (pn, pt, wpn, wpt), params, mass, radius, q,
+    vel, omg, v_split, (pn, pt, wall_pn, wall_pt), res, nsweeps = gauss_seidel(
+        v0, w0, pairs, walls, (pn, pt, wall_pn, wall_pt), params, mass, radius, q,
         solver.sweeps, solver.tol, friction, solver.overlap_relax, dt, solver.accelerate)
     if not friction:
         omg = omega
@@ -120,9 +120,9 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     dx, _ = _apply(pairs, toi * pn, toi * pt, mass, radius, q)
     if n_walls:
         toiw = jnp.where(walls.impact, 0.5 * dt - walls.tau, 0)
-        dxw, _ = _apply(walls, toiw * wpn, toiw * wpt, mass, radius, q)
+        dxw, _ = _apply(walls, toiw * wall_pn, toiw * wall_pt, mass, radius, q)
         dx = dx + dxw
-    move = 0.5 * dt * (v + vel) + dx + dt * wpseudo
+    move = 0.5 * dt * (v + vel) + dx + dt * v_split
     if compensated(x):
         x_new, x_lo = two_sum(x, move + cache.x_lo)
     else:
@@ -133,7 +133,7 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     # warm start lasting contacts only: an impact does not repeat in the next step
     keep = lambda imp, c: jnp.where(imp.impact, 0, c)
     cache = ContactCache(partner=cache.partner, pn=keep(pairs, pn), pt=keep(pairs, pt),
-                         wpn=keep(walls, wpn) if n_walls else wpn, wpt=keep(walls, wpt) if n_walls else wpt,
+                         wall_pn=keep(walls, wall_pn) if n_walls else wall_pn, wall_pt=keep(walls, wall_pt) if n_walls else wall_pt,
                          x_ref=cache.x_ref, x_lo=x_lo,
                          overflow=overflow.astype(jnp.int32), skin=cache.skin, max_neighbors=cache.max_neighbors,
                          max_per_cell=cache.max_per_cell, color_rounds=cache.color_rounds)
@@ -144,7 +144,7 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
     n_contacts = jnp.sum(pn > 0, dtype=jnp.int32) // 2
     if n_walls:
         overlap = jnp.maximum(overlap, jnp.max(jnp.where(walls.near, -walls.gap, 0), initial=0.0))
-        n_contacts = n_contacts + jnp.sum(wpn > 0, dtype=jnp.int32)
+        n_contacts = n_contacts + jnp.sum(wall_pn > 0, dtype=jnp.int32)
     info = {
         "n_contacts": n_contacts,
         "max_overlap": jnp.maximum(overlap, 0),
@@ -153,7 +153,7 @@ def _step(scene: Scene, params: Params, state: State, solver: Solver, friction: 
         "overflow": overflow.astype(jnp.int32),
         "rebuilt": rebuild,
     }
-    obs = step_observables(record, scene, pairs, walls, pn, pt, wpn, wpt)
+    obs = step_observables(record, scene, pairs, walls, pn, pt, wall_pn, wall_pt)
     return new_state, info, obs
 
 

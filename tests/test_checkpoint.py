@@ -20,7 +20,7 @@ EVERY = 10            # steps per recording interval
 CHUNK = 50            # simulate's chunk_steps
 N1, N2 = 110, 210     # the interruption and the end, in steps; N1 is not a multiple of CHUNK
 RECORD = ("states", "impacts", "impulse", "wall_impulse")
-CACHE_FIELDS = ("partner", "pn", "pt", "wpn", "wpt", "x_ref", "overflow", "x_lo")
+CACHE_FIELDS = ("partner", "pn", "pt", "wall_pn", "wall_pt", "x_ref", "overflow", "x_lo")
 
 
 def _scene():
@@ -66,7 +66,7 @@ def test_the_interruption_falls_amid_lasting_contacts_and_rebuilds(precision, tm
     (_, _), (at_t1, _), (end, _) = _runs(precision, tmp_dir)
     assert N1 % CHUNK != 0
     assert np.sum(np.asarray(at_t1.contacts.pn) > 0) > 20      # lasting pair contacts at t1
-    assert np.sum(np.asarray(at_t1.contacts.wpn) > 0) > 5      # and wall contacts
+    assert np.sum(np.asarray(at_t1.contacts.wall_pn) > 0) > 5      # and wall contacts
     assert not _eq(at_t1.contacts.x_ref, end.contacts.x_ref)   # the list was rebuilt after t1
 
 
