@@ -13,11 +13,13 @@ from ._run import CD_RECORDABLE as RECORDABLE   # what jaxgran.simulate records 
 from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout, simulate, step
 from ._types import Params, Scene, Solver, State, Walls
 from ._validate import check
+from .sweeps import SweepResult, grid, sweep
 
 __all__ = [
     "collision", "Params", "Scene", "Solver", "State", "Walls",
     "step", "rollout", "simulate", "init_contacts", "friction_on", "check", "AccuracyWarning", "OVERLAP_WARN",
     "ContactCache", "ContactOverflowError", "RECORDABLE", "describe_overflow",
+    "grid", "sweep", "SweepResult",
     "OVERFLOW_CELL", "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
 ]
 __version__ = "0.1.0"
