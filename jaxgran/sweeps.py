@@ -325,12 +325,16 @@ def _sweep_chunk(scene, params, state, solver, n_steps, every, record, observe):
     return jax.vmap(member)(params, state)
 
 
-def _mesh_sharding(b):
-    """(NamedSharding of the batch axis over every device, padded B), or (None, b) on one device."""
-    n_dev = jax.device_count()
+def _mesh_sharding(b, devices=None):
+    """(NamedSharding of the batch axis over ``devices`` (None: all), padded B), or
+    (None, b) on one device."""
+    devices = list(jax.devices() if devices is None else devices)
+    if not devices:
+        raise ValueError("devices is empty")
+    n_dev = len(devices)
     if n_dev == 1:
         return None, b
-    mesh = jax.make_mesh((n_dev,), ("batch",), axis_types=(jax.sharding.AxisType.Auto,))
+    mesh = jax.make_mesh((n_dev,), ("batch",), axis_types=(jax.sharding.AxisType.Auto,), devices=devices)
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch")), -(-b // n_dev) * n_dev
 
 
@@ -371,7 +375,7 @@ def _chunk_intervals(n_int, target):
 
 def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, seeds=None,
           observe=("states",), every: float | None = None, progress: bool | None = None,
-          chunk_steps: int | None = None, max_regrow: int = 6) -> SweepResult:
+          chunk_steps: int | None = None, max_regrow: int = 6, devices=None) -> SweepResult:
     """Run every member of a parameter (and seed) grid by contact dynamics, as one
     compiled, vectorised program: ``jaxgran.rollout`` vmapped over the members.
 
@@ -393,9 +397,12 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     (up to ``max_regrow`` times, then ``ContactOverflowError``), so no member is
     ever silently wrong.  Unlike ``simulate``, a sweep does not split steps into
     sub-steps for very fast particles: their neighbour skin grows instead.
-    The batch axis is sharded over every device (``jax.sharding.NamedSharding``
-    on a one-axis mesh), B padded to a multiple of the device count; one
-    device runs it unsharded.  Changing the values of the grid (same B, same
+    The batch axis is sharded over ``devices`` (None: every device,
+    ``jax.devices()``) by ``jax.sharding.NamedSharding`` on a one-axis mesh
+    ("batch", ``AxisType.Auto``), B padded to a multiple of the device count
+    (with copies of member 0, dropped from the result); one device runs it
+    unsharded.  Across machines, start every process with
+    ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists them all.  Changing the values of the grid (same B, same
     friction on/off, same buffers) compiles nothing new.
     Members equal their single runs (``jaxgran.simulate``) up to float32
     round-off: their buffers are padded differently, so sums run in another
@@ -420,7 +427,7 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     if isinstance(max_regrow, bool) or not isinstance(max_regrow, int) or max_regrow < 0:
         raise ValueError(f"max_regrow must be an int >= 0, got {max_regrow!r}")
 
-    sharding, b_pad = _mesh_sharding(b)
+    sharding, b_pad = _mesh_sharding(b, devices)
     pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], b_pad - b, axis=0)]) if b_pad > b else a
     pb = jax.tree_util.tree_map(pad, pb)
     sb = State(x=pad(sb.x), v=pad(sb.v), omega=pad(sb.omega), t=pad(jnp.asarray(sb.t)))
@@ -469,7 +476,7 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     t_final = np.full(b, grid_.time_at(grid_.n_ticks), np.float64)
     final = State(x=np.asarray(final.x)[:b], v=np.asarray(final.v)[:b], omega=np.asarray(final.omega)[:b], t=t_final)
     info = {"wall_time_s": time.perf_counter() - wall0, "regrowths": regrow, "max_overlap": worst_overlap[:b],
-            "devices": jax.device_count(), "chunks": n_chunks, "engine": "cd"}
+            "devices": 1 if sharding is None else len(sharding.mesh.devices.flat), "chunks": n_chunks, "engine": "cd"}
     return SweepResult(coords, final, observed, grid_.edges(), info)
 
 
