@@ -31,7 +31,7 @@ from ._validate import check_t_end, prepare
 from .cracks import first_crack
 
 __all__ = ["grid", "sweep", "SweepResult", "OBSERVABLES", "seed_states", "observe_records", "batch_size",
-           "member_params"]
+           "member_params", "batch_members", "normalise_observe", "record_for"]
 
 PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(Params))
 
@@ -167,8 +167,9 @@ def _stack_states(states):
                  t=np.stack([np.asarray(s.t, np.float64) for s in states]))
 
 
-def _members(params, state, seeds):
-    """(param leaves (B,), coords (B,), states (B, ...) NumPy, B) of the batch: the params
+def batch_members(params, state, seeds):
+    """The members of a sweep (both engines'): (param leaves {field: (B,)}, coords
+    {name: (B,)}, (x, v, omega, t) with leading axis B as NumPy, B).  The params
     batch, times the seeds (seed varies fastest) when seeds are given."""
     leaves, coords, p = _params_and_coords(params)
     if not isinstance(state, State):
@@ -200,7 +201,8 @@ def _members(params, state, seeds):
 
 # ---------------------------------------------------------------------------------------------- observe
 
-def _normalise_observe(observe):
+def normalise_observe(observe):
+    """``observe`` as a sorted tuple of ``OBSERVABLES`` names; ValueError naming unknown ones."""
     if isinstance(observe, str):
         observe = (observe,)
     observe = tuple(observe)
@@ -212,8 +214,8 @@ def _normalise_observe(observe):
     return tuple(sorted(set(observe)))
 
 
-def _record_for(observe):
-    """The run records a set of observables needs."""
+def record_for(observe):
+    """The run records (``record=`` names) a set of observables needs."""
     rec = {o for o in observe if o in ("wall_impulse", "impacts", "impulse")}
     if {"states", "com", "first_crack"} & set(observe):
         rec.add("states")
@@ -408,9 +410,9 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     round-off: their buffers are padded differently, so sums run in another
     order (a few um after hundreds of steps of a dense pile).
     """
-    observe = _normalise_observe(observe)
-    record = _record_for(observe)
-    leaves, coords, (xs, vs, ws, ts), b = _members(params, state, seeds)
+    observe = normalise_observe(observe)
+    record = record_for(observe)
+    leaves, coords, (xs, vs, ws, ts), b = batch_members(params, state, seeds)
     if not isinstance(solver, Solver):
         raise TypeError(f"solver must be a jaxgran.Solver, got {type(solver).__name__}")
     dtype = jnp.asarray(xs).dtype

@@ -17,10 +17,10 @@ names into the same layout) and "contacts", which only ED records so far.
 from .._run import RECORDABLE as RECORDS
 from ._state import EDState
 
-__all__ = ["simulate", "collide", "EDState", "InelasticCollapseError", "EventLimitError", "RECORDS"]
+__all__ = ["simulate", "sweep", "collide", "EDState", "InelasticCollapseError", "EventLimitError", "RECORDS"]
 
 _ENGINE = {"simulate": "._simulate", "InelasticCollapseError": "._simulate", "EventLimitError": "._simulate",
-           "collide": "._law"}
+           "collide": "._law", "sweep": "._sweep"}
 
 
 def __getattr__(name):
