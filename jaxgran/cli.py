@@ -5,6 +5,7 @@
 
     jaxgran paper (--figure K ... | --all) [--preset a|b] [--engine cd|ed] [--out DIR] ...
     jaxgran crosscheck [--preset a|b] [--seeds K] [--out DIR] ...
+    jaxgran crackmap [--preset a|b] [--mu-wall LIST] [--eps LIST] [--seeds K] [--engine cd|ed] [--out DIR] ...
 
 Each command is one ``_add_<name>`` + ``_run_<name>`` pair registered in
 ``_COMMANDS``; the work itself lives in the library (``jaxgran.paper``).
@@ -275,7 +276,69 @@ def _run_crosscheck(args, parser):
     return 0
 
 
-_COMMANDS = (_add_demo, _add_paper, _add_crosscheck)
+def _floats(s):
+    try:
+        vals = [float(v) for v in s.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {s!r}") from None
+    if not vals:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {s!r}")
+    return vals
+
+
+def _add_crackmap(sub):
+    from .crackmap import EPS, MU_WALL, T_CRACK
+    p = sub.add_parser(
+        "crackmap", help="heat maps over (mu_w, eps) of the chance of a crack across the falling pile",
+        description=(
+            "Run the paper's falling pile over a grid of wall friction mu_w and restitution eps "
+            "(eps_w = eps; the preset's mu and beta0) from seeds 0..K-1 and write "
+            "DIR/crackmap-<preset>-<engine>.png (heat maps: the probability of a crack across the "
+            "channel before t-end, the mean time of the first crack, the mean deceleration / g), the "
+            ".csv of those numbers beside it and the .npz of the whole sweep (jaxgran.SweepResult). "
+            "ED runs one member per CPU core; CD runs the grid as one batched program."),
+        formatter_class=_Help)
+    p.add_argument("--mu-wall", metavar="LIST", type=_floats, default=list(MU_WALL),
+                   help="wall friction values, comma-separated (default %s)" % ",".join(map(str, MU_WALL)))
+    p.add_argument("--eps", metavar="LIST", type=_floats, default=list(EPS),
+                   help="restitution values (particles and walls), comma-separated (default %s)"
+                        % ",".join(map(str, EPS)))
+    p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=8,
+                   help="initial conditions per cell (seeds 0..K-1)")
+    p.add_argument("--workers", metavar="K", type=_positive(int, "--workers"), default=None,
+                   help="ED worker processes (default: one per CPU core)")
+    _add_run_options(p, engine=True)
+    p.set_defaults(func=_run_crackmap, t_end=T_CRACK, preset="a")
+    return p
+
+
+def _run_crackmap(args, parser):
+    _check_run_options(args, parser)
+    from . import crackmap
+
+    executor = None
+    if args.workers is not None and args.engine == "ed":
+        import concurrent.futures
+        import multiprocessing
+        executor = concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        res = crackmap.crackmap(args.preset, args.mu_wall, args.eps, args.seeds, args.engine, args.out, n=args.n,
+                                t_end=args.t_end, dt=args.dt, sweeps=args.sweeps, tc=args.tc,
+                                progress=not args.quiet, executor=executor)
+    except ValueError as e:
+        parser.error(str(e))
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    print("\n".join(res["paths"]))
+    if not args.quiet:
+        r = res["result"]
+        print(f"crackmap: preset ({args.preset}), {args.engine.upper()}, {r.size} members in "
+              f"{r.info['wall_time_s']:.1f} s")
+    return 0
+
+
+_COMMANDS = (_add_demo, _add_paper, _add_crosscheck, _add_crackmap)
 
 
 def build_parser() -> argparse.ArgumentParser:
