@@ -404,8 +404,9 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     ("batch", ``AxisType.Auto``), B padded to a multiple of the device count
     (with copies of member 0, dropped from the result); one device runs it
     unsharded.  Across machines, start every process with
-    ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists them all.  Changing the values of the grid (same B, same
-    friction on/off, same buffers) compiles nothing new.
+    ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists them
+    all.  Changing the values of the grid (same B, same friction on/off, same
+    buffers) compiles nothing new.
     Members equal their single runs (``jaxgran.simulate``) up to float32
     round-off: their buffers are padded differently, so sums run in another
     order (a few um after hundreds of steps of a dense pile).

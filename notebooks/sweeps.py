@@ -22,7 +22,7 @@
 #
 # **Wall time**, full mode (390 spheres; a 3 x 3 CD grid over 10 ms; a 3 x 2 x 2 ED crack
 # map over 40 ms): about 5 min on the shared two-core development machine, most of it the
-# CD sweep and its compilation. `JAXGRAN_SMOKE=1` makes it tiny (40 spheres, 1 ms), which
+# CD sweep and its compilation. `JAXGRAN_SMOKE=1` makes it tiny (20 spheres, 1 ms), which
 # is how the test suite runs it. Figures show inline in a notebook; run as a script they are
 # written to `$JAXGRAN_OUT` (default: a new temporary directory).
 
@@ -43,9 +43,12 @@ OUT = os.environ.get("JAXGRAN_OUT") or tempfile.mkdtemp(prefix="jaxgran-sweeps-"
 os.makedirs(OUT, exist_ok=True)
 print("jax", jax.__version__, "| devices:", jax.device_count(), "| out:", OUT)
 
-N = 40 if SMOKE else 390
+# smoke mode builds the very program of tests/test_sweep.py (20 spheres, a 4 x 4 grid, 10
+# sweeps), so the suite compiles it once and loads it from JAX's persistent cache here
+N = 20 if SMOKE else 390
 T_END = 1e-3 if SMOKE else 1e-2
 EVERY = 5e-4 if SMOKE else 1e-3
+SOLVER = jg.Solver(dt=1e-5, sweeps=10 if SMOKE else 20)
 
 # %% [markdown]
 # ## 1. A grid of parameters
@@ -56,8 +59,8 @@ EVERY = 5e-4 if SMOKE else 1e-3
 
 # %%
 scene, params, state = scenes.falling_pile("a", n=N, relaxed=not SMOKE)
-grid = jg.grid(base=params, mu_wall=[0.0, 1.0, 5.0] if not SMOKE else [0.0, 5.0], eps=[0.8, 0.95] if SMOKE
-               else [0.8, 0.9, 0.98])
+grid = jg.grid(base=params, mu_wall=[0.0, 1.0, 2.0, 5.0] if SMOKE else [0.0, 1.0, 5.0],
+               eps=[0.8, 0.85, 0.9, 0.95] if SMOKE else [0.8, 0.9, 0.98])
 p, coords = grid
 print({k: v.tolist() for k, v in coords.items()})
 
@@ -69,7 +72,8 @@ print({k: v.tolist() for k, v in coords.items()})
 # is sharded over all devices (one CPU here). Only what `observe` names is kept.
 
 # %%
-res = jg.sweep(scene, grid, state, jg.Solver(dt=1e-5), T_END, every=EVERY, observe=("com", "wall_impulse"))
+res = jg.sweep(scene, grid, state, SOLVER, T_END, every=EVERY,
+               observe=("states", "com", "wall_impulse", "first_crack"))
 print(res.size, "members in", round(res.info["wall_time_s"], 1), "s; regrowths:", res.info["regrowths"])
 
 # %%
@@ -118,7 +122,7 @@ for b in range(res.size):
 
 # %%
 cm = crackmap.crackmap("a", mu_wall=[0.0, 5.0] if SMOKE else [0.0, 1.0, 10.0], eps=[0.8, 0.95],
-                       seeds=2, engine="ed", out=OUT, n=N, t_end=2e-3 if SMOKE else 0.04,
+                       seeds=2, engine="ed", out=OUT, n=60 if SMOKE else N, t_end=2e-3 if SMOKE else 0.04,
                        relaxed=not SMOKE, executor=pool)
 for row in cm["rows"]:
     print(row)
