@@ -94,16 +94,25 @@ def bench_pymunk(scene, params, state, steps, dt, runs=16):
 
 
 def bench_ed(scene, params, state, t_end, runs=16):
+    import concurrent.futures
+    import multiprocessing
     grid = jg.grid(base=params, eps=np.linspace(0.8, 0.95, runs).tolist())
     ed.simulate(scene, params, state, 1e-3, record=(), progress=False)       # load numba's kernels here
     t0 = time.perf_counter()
     ed.sweep(scene, grid, state, t_end, observe="com", progress=False)
-    pool = time.perf_counter() - t0
+    cold = time.perf_counter() - t0
+    workers = os.cpu_count() or 1
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+        warm_grid = jg.grid(base=params, eps=[0.9] * workers)                 # each worker imports and loads once
+        ed.sweep(scene, warm_grid, state, 1e-3, observe="com", progress=False, executor=ex)
+        t0 = time.perf_counter()
+        ed.sweep(scene, grid, state, t_end, observe="com", progress=False, executor=ex)
+        pool = time.perf_counter() - t0
     t0 = time.perf_counter()
     for i in range(runs):
         ed.simulate(scene, jg.sweeps.member_params(grid[0], i), state, t_end, record=(), progress=False)
     seq = time.perf_counter() - t0
-    return dict(pool=pool, seq=seq, sim=t_end, runs=runs)
+    return dict(pool=pool, cold=cold, seq=seq, sim=t_end, runs=runs)
 
 
 def main():
@@ -112,6 +121,7 @@ def main():
         ap.add_argument("--b", type=int, nargs="+", default=None, help="batch sizes (default 16 64; --quick: 16)")
         ap.add_argument("--ed-t-end", type=float, default=None, help="ED run length, s (default 0.02; --quick 0.005)")
         ap.add_argument("--n", type=int, default=scenes.PAPER_N, help="spheres (default: the paper's 1562)")
+        ap.add_argument("--ed-only", action="store_true", help="only the ED part")
     args = setup(__doc__.splitlines()[0], extra)
     steps = args.steps or (20 if args.quick else 200)
     sizes = args.b or ([16] if args.quick else [16, 64])
@@ -123,16 +133,19 @@ def main():
     print(f"{'B':>4} {'sweep s':>9} {'(1st, compiles)':>16} {'loop s':>8} {'sweep thr':>10} {'loop thr':>9} "
           f"{'sweep/loop':>10} {'peak RSS MiB':>13}")
     rows = []
-    for b in sizes:
+    for b in ([] if args.ed_only else sizes):
         r = bench_cd(scene, params, state, solver, steps, b)
         thr_s, thr_l = r["sim"] * r["b"] / r["batch"], r["sim"] * r["b"] / r["loop"]
         rows.append(r)
         print(f"{r['b']:>4} {r['batch']:>9.2f} {r['first']:>16.2f} {r['loop']:>8.2f} {thr_s:>10.2e} "
               f"{thr_l:>9.2e} {thr_s / thr_l:>10.2f} {r['rss']:>13.0f}")
-    print(f"state + contact cache per member: {rows[0]['bytes'] / 2**20:.2f} MiB "
-          "(throughput in simulated s x members per wall s)")
-    t_py = bench_pymunk(scene, params, state, steps, solver.dt)
-    if t_py is None:
+    if rows:
+        print(f"state + contact cache per member: {rows[0]['bytes'] / 2**20:.2f} MiB "
+              "(throughput in simulated s x members per wall s)")
+    t_py = None if args.ed_only else bench_pymunk(scene, params, state, steps, solver.dt)
+    if args.ed_only:
+        pass
+    elif t_py is None:
         print("pymunk: not installed (pip install pymunk to compare; its law has beta0 fixed at 0)")
     else:
         thr_py = steps * solver.dt * 16 / t_py
@@ -140,9 +153,10 @@ def main():
         print(f"pymunk, 16 sequential runs: {t_py:.2f} s, throughput {thr_py:.2e}; sweep/pymunk {thr_s / thr_py:.2f} "
               "(pymunk's law differs: beta0 fixed at 0)")
     e = bench_ed(scene, params, state, ed_t)
-    print(f"ED, {e['runs']} members of {e['sim']:g} s: ed.sweep (process pool, {os.cpu_count()} workers) "
-          f"{e['pool']:.2f} s, sequential {e['seq']:.2f} s, ratio {e['seq'] / e['pool']:.2f} "
-          f"(goal ~ the number of cores)")
+    print(f"ED, {e['runs']} members of {e['sim']:g} s, {os.cpu_count()} workers: ed.sweep {e['cold']:.2f} s "
+          f"with its default pool (started, jax imported, numba loaded in each worker), {e['pool']:.2f} s in a "
+          f"started pool; sequential {e['seq']:.2f} s; ratio sequential / sweep {e['seq'] / e['cold']:.2f} "
+          f"(default pool), {e['seq'] / e['pool']:.2f} (started pool; goal ~ the number of cores)")
     print(f"peak RSS at the end: {_rss_mib():.0f} MiB")
 
 
