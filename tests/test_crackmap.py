@@ -76,3 +76,12 @@ def test_tiny_crackmap_by_cd_agrees_with_ed_on_free_fall(tmp_path):
     res = crackmap.crackmap("a", mu_wall=[0.0], eps=[0.9], seeds=2, engine="cd", out=str(tmp_path), n=60,
                             t_end=2e-3, every=1e-3, relaxed=False, progress=False)
     assert abs(res["rows"][0]["decel_m_s2"]) < 1e-3 * 9.81
+
+
+def test_crackmap_help_states_each_default_once(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["crackmap", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--mu-wall" in text and "--engine" in text and "--workers" in text
+    assert "(default: None)" not in text and "(default: False)" not in text
+    assert "(default: 0.08)" in text and "(default: a)" in text
