@@ -156,7 +156,7 @@ def test_sel_and_the_npz_round_trip(grid_run, tmp_path):
     np.testing.assert_array_equal(back.sel(mu_wall=0.4, eps=0.9).observed["x"], one.observed["x"])
 
 
-@pytest.mark.slow   # three buffer sizes to compile, batched and single (~60 s)
+@pytest.mark.slow   # three programs to compile: two buffer sizes batched, one single (~60 s)
 @pytest.mark.filterwarnings("ignore::jaxgran.AccuracyWarning")
 def test_an_overflow_in_one_member_regrows_and_redoes_the_chunk_for_all(pile):
     scene, params, state = pile
@@ -171,7 +171,8 @@ def test_an_overflow_in_one_member_regrows_and_redoes_the_chunk_for_all(pile):
                    progress=False)
     assert res.info["regrowths"] >= 1
     np.testing.assert_array_equal(res.coords["seed"], [0, 1])
+    # the references: single runs with buffers that never overflow (one program for both)
     for b, x0 in enumerate((x, spread)):
-        _, rec = jg.simulate(scene, params, jg.State(x=x0, v=state.v, omega=state.omega), solver, 2e-4,
+        _, rec = jg.simulate(scene, params, jg.State(x=x0, v=state.v, omega=state.omega), SOLVER, 2e-4,
                              every=1e-4, progress=False)
         assert np.abs(rec["x"] - res.observed["x"][b]).max() <= MEMBER_TOL
