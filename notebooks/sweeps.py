@@ -103,10 +103,12 @@ print(one.observed["com"].shape, np.array_equal(back.observed["com"], res.observ
 #
 # `jaxgran.ed.sweep` takes the same arguments (no solver) and returns the same result: one
 # member per worker of a `concurrent.futures` executor (default: a process pool, one per
-# core). In smoke mode a thread pool avoids starting processes.
+# core). Its workers are spawned: each imports the main module, so a script that uses the
+# default pool must keep its top-level work under `if __name__ == "__main__":`. A notebook
+# kernel needs no guard; run as a script (and in smoke mode), this notebook uses threads.
 
 # %%
-pool = concurrent.futures.ThreadPoolExecutor(2) if SMOKE else None
+pool = None if (plotting.in_notebook() and not SMOKE) else concurrent.futures.ThreadPoolExecutor(2)
 res_ed = ed.sweep(scene, grid, state, T_END, every=EVERY, observe="com", executor=pool)
 drop = lambda r: (r.observed["com"][:, -1, 1] - r.observed["com"][:, 0, 1]) * 1e3
 for b in range(res.size):

@@ -54,7 +54,10 @@ def sweep(scene: Scene, params, state: State, t_end: float, *, seeds=None, obser
 
     executor: any ``concurrent.futures.Executor``; None: a process pool of one
       worker per CPU core (spawned; each loads numba's cached kernels once),
-      closed at the end.  To go past one machine pass a cluster's executor,
+      closed at the end.  The workers are spawned and import the main
+      module: a script must keep its top-level work under
+      ``if __name__ == "__main__":`` (a notebook kernel needs no guard).
+      To go past one machine pass a cluster's executor,
       e.g. Dask's ``distributed.Client(...).get_executor()``, Ray's or
       mpi4py's ``MPIPoolExecutor`` (docs/sweeps.md).  An executor you pass is
       left open.  ED is deterministic: a member equals its single run exactly,
