@@ -17,9 +17,9 @@ from .sweeps import SweepResult, grid, sweep
 
 __all__ = [
     "collision", "Params", "Scene", "Solver", "State", "Walls",
+    "grid", "sweep", "SweepResult",
     "step", "rollout", "simulate", "init_contacts", "friction_on", "check", "AccuracyWarning", "OVERLAP_WARN",
     "ContactCache", "ContactOverflowError", "RECORDABLE", "describe_overflow",
-    "grid", "sweep", "SweepResult",
     "OVERFLOW_CELL", "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
 ]
 __version__ = "0.1.0"
