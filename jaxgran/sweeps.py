@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _progress, _run
-from ._contacts import ContactCache, allocate, describe_overflow
+from ._accuracy import warn_if_inaccurate
+from ._contacts import allocate, describe_overflow
 from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout
 from ._types import Params, Scene, Solver, State
 from ._validate import check_t_end, prepare
@@ -407,6 +408,9 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists them
     all.  Changing the values of the grid (same B, same friction on/off, same
     buffers) compiles nothing new.
+    Warns ``jaxgran.AccuracyWarning`` once, as ``simulate`` does, from the
+    worst member's overlap and the batch's regrowths (``info['max_overlap']``
+    holds each member's).
     Members equal their single runs (``jaxgran.simulate``) up to float32
     round-off: their buffers are padded differently, so sums run in another
     order (a few um after hundreds of steps of a dense pile).
@@ -480,6 +484,9 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     final = State(x=np.asarray(final.x)[:b], v=np.asarray(final.v)[:b], omega=np.asarray(final.omega)[:b], t=t_final)
     info = {"wall_time_s": time.perf_counter() - wall0, "regrowths": regrow, "max_overlap": worst_overlap[:b],
             "devices": 1 if sharding is None else len(sharding.mesh.devices.flat), "chunks": n_chunks, "engine": "cd"}
+    # one warning for the batch, from its worst member, as simulate gives for a run
+    warn_if_inaccurate({"max_overlap": float(worst_overlap[:b].max(initial=0.0)), "regrowths": regrow},
+                       scene.radius, solver.dt)
     return SweepResult(coords, final, observed, grid_.edges(), info)
 
 

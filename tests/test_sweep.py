@@ -157,7 +157,6 @@ def test_sel_and_the_npz_round_trip(grid_run, tmp_path):
 
 
 @pytest.mark.slow   # three programs to compile: two buffer sizes batched, one single (~60 s)
-@pytest.mark.filterwarnings("ignore::jaxgran.AccuracyWarning")
 def test_an_overflow_in_one_member_regrows_and_redoes_the_chunk_for_all(pile):
     scene, params, state = pile
     # member 0: the lattice row (neighbours 1.01 d apart); member 1: the same spheres
@@ -167,8 +166,9 @@ def test_an_overflow_in_one_member_regrows_and_redoes_the_chunk_for_all(pile):
     spread[:, 1] = x[:, 1] + 1.5e-3 * np.arange(N)
     stacked = jg.State(x=np.stack([x, spread]), v=np.stack([np.asarray(state.v)] * 2), omega=np.zeros((2, N)), t=0.0)
     solver = SOLVER.replace(max_neighbors=1)   # the row of N = 20 has two neighbours each: too few for it only
-    res = jg.sweep(scene, params, stacked, solver, 2e-4, seeds=[0, 1], every=1e-4, observe="states",
-                   progress=False)
+    with pytest.warns(jg.AccuracyWarning, match="regrown"):     # one warning for the batch, as simulate's
+        res = jg.sweep(scene, params, stacked, solver, 2e-4, seeds=[0, 1], every=1e-4, observe="states",
+                       progress=False)
     assert res.info["regrowths"] >= 1
     np.testing.assert_array_equal(res.coords["seed"], [0, 1])
     # the references: single runs with buffers that never overflow (one program for both)
