@@ -13,9 +13,11 @@ from ._run import CD_RECORDABLE as RECORDABLE   # what jaxgran.simulate records 
 from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout, simulate, step
 from ._types import Params, Scene, Solver, State, Walls
 from ._validate import check
+from .sweeps import SweepResult, grid, sweep
 
 __all__ = [
     "collision", "Params", "Scene", "Solver", "State", "Walls",
+    "grid", "sweep", "SweepResult",
     "step", "rollout", "simulate", "init_contacts", "friction_on", "check", "AccuracyWarning", "OVERLAP_WARN",
     "ContactCache", "ContactOverflowError", "RECORDABLE", "Overflow", "describe_overflow",
     "OVERFLOW_CELL", "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
