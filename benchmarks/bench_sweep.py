@@ -2,7 +2,8 @@
 
 Throughput = simulated seconds x members per second of wall time, of
 
-  * ``jaxgran.sweep`` at B = 16 (and 64): a (mu_w, eps) grid as one vmapped program,
+  * ``jaxgran.sweep`` at B = 16 (and 64): a (mu_w, eps) grid as one program, members
+    one after another (``batching="map"``, the default on one CPU) and vmapped,
     timed on its second call (the first compiles; its time is printed apart);
   * the same B runs by ``jaxgran.simulate`` one after another (compiled once: the
     parameters are traced), and their ratio (goal: sweep >= 3x the loop);
@@ -43,14 +44,15 @@ def _grid(params, b):
     return jg.grid(base=params, mu_wall=mus.tolist(), eps=epss.tolist())
 
 
-def bench_cd(scene, params, state, solver, steps, b):
+def bench_cd(scene, params, state, solver, steps, b, batching):
     t_end = steps * solver.dt
     grid = _grid(params, b)
     t0 = time.perf_counter()
-    jg.sweep(scene, grid, state, solver, t_end, observe="com", progress=False, chunk_steps=steps)
+    jg.sweep(scene, grid, state, solver, t_end, observe="com", progress=False, chunk_steps=steps, batching=batching)
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = jg.sweep(scene, grid, state, solver, t_end, observe="com", progress=False, chunk_steps=steps)
+    res = jg.sweep(scene, grid, state, solver, t_end, observe="com", progress=False, chunk_steps=steps,
+                   batching=batching)
     batch = time.perf_counter() - t0
     rss_batch = _rss_mib()
     p = grid[0]
@@ -122,6 +124,8 @@ def main():
         ap.add_argument("--ed-t-end", type=float, default=None, help="ED run length, s (default 0.02; --quick 0.005)")
         ap.add_argument("--n", type=int, default=scenes.PAPER_N, help="spheres (default: the paper's 1562)")
         ap.add_argument("--ed-only", action="store_true", help="only the ED part")
+        ap.add_argument("--batching", nargs="+", default=["map", "vmap"], choices=["map", "vmap"],
+                        help="how sweep runs the members (default: both, map first)")
     args = setup(__doc__.splitlines()[0], extra)
     steps = args.steps or (20 if args.quick else 200)
     sizes = args.b or ([16] if args.quick else [16, 64])
@@ -130,14 +134,14 @@ def main():
     solver = jg.Solver(dt=1e-5)
     print(f"pile: {args.n} spheres, preset (b), CD {steps} steps of {solver.dt:g} s; ED {ed_t:g} s; "
           f"{os.cpu_count()} CPU cores, {jax.device_count()} JAX device(s)")
-    print(f"{'B':>4} {'sweep s':>9} {'(1st, compiles)':>16} {'loop s':>8} {'sweep thr':>10} {'loop thr':>9} "
+    print(f"{'B':>4} {'batching':>8} {'sweep s':>9} {'(1st, compiles)':>16} {'loop s':>8} {'sweep thr':>10} {'loop thr':>9} "
           f"{'sweep/loop':>10} {'peak RSS MiB':>13}")
     rows = []
-    for b in ([] if args.ed_only else sizes):
-        r = bench_cd(scene, params, state, solver, steps, b)
+    for b, mode in [(b, m) for b in ([] if args.ed_only else sizes) for m in args.batching]:
+        r = bench_cd(scene, params, state, solver, steps, b, mode)
         thr_s, thr_l = r["sim"] * r["b"] / r["batch"], r["sim"] * r["b"] / r["loop"]
         rows.append(r)
-        print(f"{r['b']:>4} {r['batch']:>9.2f} {r['first']:>16.2f} {r['loop']:>8.2f} {thr_s:>10.2e} "
+        print(f"{r['b']:>4} {mode:>8} {r['batch']:>9.2f} {r['first']:>16.2f} {r['loop']:>8.2f} {thr_s:>10.2e} "
               f"{thr_l:>9.2e} {thr_s / thr_l:>10.2f} {r['rss']:>13.0f}")
     if rows:
         print(f"state + contact cache per member: {rows[0]['bytes'] / 2**20:.2f} MiB "

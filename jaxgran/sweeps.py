@@ -308,9 +308,10 @@ class SweepResult:
 
 # ---------------------------------------------------------------------------------------------- CD sweep
 
-@functools.partial(jax.jit, static_argnames=("solver", "n_steps", "every", "record", "observe"))
-def _sweep_chunk(scene, params, state, solver, n_steps, every, record, observe):
-    """One chunk of the whole batch: ``rollout`` vmapped over (params, state) members."""
+@functools.partial(jax.jit, static_argnames=("solver", "n_steps", "every", "record", "observe", "batching"))
+def _sweep_chunk(scene, params, state, solver, n_steps, every, record, observe, batching):
+    """One chunk of the whole batch: ``rollout`` over the (params, state) members,
+    vmapped (``batching="vmap"``) or one member after another (``"map"``)."""
     mass = scene.mass
 
     def member(p, s):
@@ -325,6 +326,8 @@ def _sweep_chunk(scene, params, state, solver, n_steps, every, record, observe):
                 out[key] = rec[key]
         return final, out, info
 
+    if batching == "map":
+        return jax.lax.map(lambda ps: member(*ps), (params, state))
     return jax.vmap(member)(params, state)
 
 
@@ -378,7 +381,8 @@ def _chunk_intervals(n_int, target):
 
 def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, seeds=None,
           observe=("states",), every: float | None = None, progress: bool | None = None,
-          chunk_steps: int | None = None, max_regrow: int = 6, devices=None) -> SweepResult:
+          chunk_steps: int | None = None, max_regrow: int = 6, devices=None,
+          batching: str = "auto") -> SweepResult:
     """Run every member of a parameter (and seed) grid by contact dynamics, as one
     compiled, vectorised program: ``jaxgran.rollout`` vmapped over the members.
 
@@ -400,6 +404,11 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     (up to ``max_regrow`` times, then ``ContactOverflowError``), so no member is
     ever silently wrong.  Unlike ``simulate``, a sweep does not split steps into
     sub-steps for very fast particles: their neighbour skin grows instead.
+    batching: ``"vmap"`` vectorises the members; ``"map"`` runs them one after
+      another inside the same compiled program (``jax.lax.map``); ``"auto"``: map
+      on one CPU device, where a vmapped batch of the paper's pile measured
+      0.28-0.36x the throughput of a loop (docs/sweeps.md) while map runs at the
+      loop's, and vmap on an accelerator or over several devices.
     The batch axis is sharded over ``devices`` (None: every device,
     ``jax.devices()``) by ``jax.sharding.NamedSharding`` on a one-axis mesh
     ("batch", ``AxisType.Auto``), B padded to a multiple of the device count
@@ -435,6 +444,13 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
         raise ValueError(f"max_regrow must be an int >= 0, got {max_regrow!r}")
 
     sharding, b_pad = _mesh_sharding(b, devices)
+    if batching == "auto":
+        one_cpu = sharding is None and (devices or jax.devices())[0].platform == "cpu"
+        batching = "map" if one_cpu else "vmap"
+    if batching not in ("vmap", "map"):
+        raise ValueError(f'batching must be "auto", "vmap" or "map", got {batching!r}')
+    if batching == "map" and sharding is not None:
+        raise ValueError('batching="map" runs on one device; use "vmap" to shard the batch over devices')
     pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], b_pad - b, axis=0)]) if b_pad > b else a
     pb = jax.tree_util.tree_map(pad, pb)
     sb = State(x=pad(sb.x), v=pad(sb.v), omega=pad(sb.omega), t=pad(jnp.asarray(sb.t)))
@@ -459,7 +475,7 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     while done < n_int:
         k = min(per_chunk, n_int - done)
         st_in = _put(start, sharding)
-        final, out, info = _sweep_chunk(scene, pb, st_in, solver, k * k_every, k_every, record, observe)
+        final, out, info = _sweep_chunk(scene, pb, st_in, solver, k * k_every, k_every, record, observe, batching)
         bits = np.asarray(info["overflow"])
         if bits.any():
             regrow += 1

@@ -132,6 +132,21 @@ def test_members_equal_their_single_runs(pile, grid_run):
     assert np.abs(wi[0] - wi[15]).max() > 0.05 * np.abs(wi[15]).max() > 0
 
 
+@pytest.mark.slow   # compiles the vmapped program too (~30 s); the default job runs batching="map" (one CPU)
+def test_vmapped_and_mapped_members_agree(pile, grid_run):
+    scene, _, state = pile
+    p, c, res, _ = grid_run
+    vres = jg.sweep(scene, (p, c), state, SOLVER, T_END, every=EVERY, observe=("states",), progress=False,
+                    batching="vmap")
+    assert np.abs(vres.observed["x"] - res.observed["x"]).max() <= MEMBER_TOL
+
+
+def test_an_unknown_batching_is_a_value_error_naming_it(pile):
+    scene, params, state = pile
+    with pytest.raises(ValueError, match="'loop'"):
+        jg.sweep(scene, params, state, SOLVER, T_END, batching="loop")
+
+
 def test_sel_and_the_npz_round_trip(grid_run, tmp_path):
     _, c, res, _ = grid_run
     one = res.sel(mu_wall=0.4, eps=0.9)
