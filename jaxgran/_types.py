@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from ._walls import WALL_NAMES
 
-__all__ = ["Params", "Walls", "Scene", "State", "Solver", "WALL_NAMES", "pytree_dataclass", "static"]
+__all__ = ["Params", "Walls", "Scene", "State", "Solver", "SOLVER_PRESETS", "WALL_NAMES", "pytree_dataclass", "static"]
 
 
 def pytree_dataclass(cls):
@@ -256,3 +256,22 @@ class Solver:
 
     def replace(self, **kw) -> "Solver":
         return dataclasses.replace(self, **kw)
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "Solver":
+        """A ``Solver`` chosen from the accuracy chart (``jaxgran accuracy``, docs/accuracy.md):
+        "quick" (pile errors below about 3 ED seed spreads), "paper" (below 1: as good as
+        another ED seed) or "reference" (converged); ``overrides`` replace any field."""
+        if name not in SOLVER_PRESETS:
+            raise ValueError(f"unknown Solver preset {name!r}; the presets are {sorted(SOLVER_PRESETS)}")
+        return cls(**{**SOLVER_PRESETS[name], **overrides})
+
+
+# Chosen from the accuracy chart, docs/accuracy.md (pile (b); measured 2026-12-17 at reduced size,
+# see there).  "paper" is also the issue's measurement on the 1562-sphere pile (b): CD's v_cm at
+# 0.1 s was -0.863 at dt 1e-4, -0.810 at 5e-5 (50 sweeps), -0.779 at 2e-5 (20 sweeps) against ED's -0.780.
+SOLVER_PRESETS = {
+    "quick": dict(dt=5e-5, sweeps=20),
+    "paper": dict(dt=2e-5, sweeps=20),
+    "reference": dict(dt=5e-6, sweeps=50),
+}

@@ -5,6 +5,7 @@
 
     jaxgran paper (--figure K ... | --all) [--preset a|b] [--engine cd|ed] [--out DIR] ...
     jaxgran crosscheck [--preset a|b] [--seeds K] [--out DIR] ...
+    jaxgran accuracy --out DIR [--quick] [--preset a|b] [--n N] [--t-end S] [--seeds K]
 
 Each command is one ``_add_<name>`` + ``_run_<name>`` pair registered in
 ``_COMMANDS``; the work itself lives in the library (``jaxgran.paper``).
@@ -18,10 +19,13 @@ import os
 import sys
 import time
 
+from ._types import SOLVER_PRESETS
+
 __all__ = ["main", "build_parser", "DEMO_T_END"]
 
 DEMO_T_END = 0.05   # s; the paper's Fig. 1b shows the pile up to 0.068 s
 DEMO_EVERY = 1e-3
+_PAPER = SOLVER_PRESETS["paper"]
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter):
@@ -59,18 +63,19 @@ def _add_demo(sub):
             "dynamics. Writes DIR/demo.png (snapshots coloured by impacts per ms, and the "
             "centre-of-mass height vs time) and DIR/demo.npz (final state and records, see "
             "jaxgran.io.load_run), and prints their paths and a one-line summary. "
-            f"The default run (1562 spheres, t-end {DEMO_T_END} s, 5000 steps) takes 1.5 to 4 minutes "
-            "on 2 CPU cores, depending on their load (51 s of CPU time); the paper's Fig. 1b goes to "
-            "--t-end 0.068."),
+            f"The default run (1562 spheres, t-end {DEMO_T_END} s, {round(DEMO_T_END / _PAPER['dt'])} steps) "
+            "took 1.5 to 4 minutes on 2 CPU cores at dt 1e-5 s (5000 steps; 51 s of CPU time), depending on "
+            "their load; the paper's Fig. 1b goes to --t-end 0.068."),
         formatter_class=_Help)
     p.add_argument("--out", metavar="DIR", default="jaxgran-out",
                    help="output directory (created if missing)")
     p.add_argument("--t-end", metavar="S", type=_positive(float, "--t-end"), default=DEMO_T_END,
                    help="simulated time in seconds (a whole number of --every intervals)")
-    p.add_argument("--dt", metavar="S", type=_positive(float, "--dt"), default=1e-5,
-                   help="time step in seconds (must divide --every)")
-    p.add_argument("--sweeps", metavar="K", type=_positive(int, "--sweeps"), default=20,
-                   help="Gauss-Seidel sweeps per time step")
+    p.add_argument("--dt", metavar="S", type=_positive(float, "--dt"), default=None,
+                   help=f"time step in seconds (must divide --every; default {_PAPER['dt']:g}, "
+                        "jaxgran.Solver.preset('paper'))")
+    p.add_argument("--sweeps", metavar="K", type=_positive(int, "--sweeps"), default=None,
+                   help=f"Gauss-Seidel sweeps per time step (default {_PAPER['sweeps']}, the 'paper' preset)")
     p.add_argument("--accelerate", action="store_true",
                    help="Nesterov-accelerated sweeps (jaxgran.Solver(accelerate=True)): they spread a "
                         "pile's weight in O(H) sweeps for H layers instead of O(H^2); for piles of "
@@ -100,7 +105,14 @@ def _whole(a, b):
     return k if k else None
 
 
+def _paper_defaults(args):
+    """--dt and --sweeps not given: the "paper" Solver preset's."""
+    args.dt = _PAPER["dt"] if args.dt is None else args.dt
+    args.sweeps = _PAPER["sweeps"] if args.sweeps is None else args.sweeps
+
+
 def _run_demo(args, parser):
+    _paper_defaults(args)
     k_every = _whole(args.every, args.dt)
     if k_every is None:
         parser.error(f"--every {args.every} s must be a whole multiple of --dt {args.dt} s")
@@ -119,7 +131,7 @@ def _run_demo(args, parser):
         scene, params, state = scenes.falling_pile(args.preset, n=args.n, seed=args.seed, bottom=False)
     except ValueError as e:
         parser.error(str(e))
-    solver = jaxgran.Solver(dt=args.dt, sweeps=args.sweeps, accelerate=args.accelerate)
+    solver = jaxgran.Solver.preset("paper", dt=args.dt, sweeps=args.sweeps, accelerate=args.accelerate)
     n_steps = _whole(args.t_end, args.dt)
     t0 = time.perf_counter()
     final, rec = jaxgran.simulate(scene, params, state, solver, args.t_end,
@@ -172,10 +184,11 @@ def _add_run_options(p, *, engine: bool):
                    help="number of spheres (the paper: 1562; others are relaxed once and cached)")
     p.add_argument("--t-end", metavar="S", type=_positive(float, "--t-end"), default=0.1,
                    help="simulated time after the bottom is removed, s (a whole number of ms)")
-    p.add_argument("--dt", metavar="S", type=_positive(float, "--dt"), default=1e-5,
-                   help="CD time step, s (must divide 1 ms)")
-    p.add_argument("--sweeps", metavar="K", type=_positive(int, "--sweeps"), default=20,
-                   help="CD Gauss-Seidel sweeps per step")
+    p.add_argument("--dt", metavar="S", type=_positive(float, "--dt"), default=None,
+                   help=f"CD time step, s (must divide 1 ms; default {_PAPER['dt']:g}, "
+                        "jaxgran.Solver.preset('paper'))")
+    p.add_argument("--sweeps", metavar="K", type=_positive(int, "--sweeps"), default=None,
+                   help=f"CD Gauss-Seidel sweeps per step (default {_PAPER['sweeps']}, the 'paper' preset)")
     p.add_argument("--tc", metavar="S", type=float, default=1e-5,
                    help="ED TC-model duration, s (0 switches the model off)")
     p.add_argument("--x64", action="store_true", help="CD in float64 (default float32)")
@@ -225,6 +238,7 @@ def _add_crosscheck(sub):
 
 
 def _check_run_options(args, parser):
+    _paper_defaults(args)
     if _whole(1e-3, args.dt) is None:
         parser.error(f"--dt {args.dt} s must divide the 1 ms output interval")
     if _whole(args.t_end, 1e-3) is None:
@@ -275,7 +289,50 @@ def _run_crosscheck(args, parser):
     return 0
 
 
-_COMMANDS = (_add_demo, _add_paper, _add_crosscheck)
+def _add_accuracy(sub):
+    p = sub.add_parser(
+        "accuracy", help="what accuracy costs in time: errors against wall time over dt, sweeps, tol, accelerate",
+        description=(
+            "Run the CD solver over a grid of its knobs (dt, sweeps, tol, accelerate; one at a time around a "
+            "base point) on closed-form cases (binary collision, bouncing ball, slide-to-roll, incline, static "
+            "column) and on the paper's falling pile against the ED engine on the same relaxed piles (errors "
+            "over ED's seed-to-seed spread). Writes DIR/accuracy-<preset>.csv (every point), "
+            "DIR/accuracy-<preset>.png (error against wall time, one curve per knob, the Pareto front, ED's "
+            "time) and DIR/accuracy-<preset>.md (the table). --quick: a 120-sphere pile for 0.02 s, two values "
+            "of dt and of sweeps, two seeds (a minute or two, mostly compiling); the full grid on the paper's "
+            "pile takes hours on 2 cores."),
+        formatter_class=_Help)
+    p.add_argument("--out", metavar="DIR", default="jaxgran-out", help="output directory (created if missing)")
+    p.add_argument("--quick", action="store_true", help="the small grid (see above)")
+    p.add_argument("--preset", choices=("a", "b"), default="b", help="the paper's parameter set of the pile")
+    p.add_argument("--n", metavar="N", type=_positive(int, "--n"), default=None,
+                   help="spheres in the pile (default 120 with --quick, else 1562)")
+    p.add_argument("--t-end", metavar="S", type=_positive(float, "--t-end"), default=None,
+                   help="simulated time of the pile, s, whole ms (default 0.02 with --quick, else 0.1)")
+    p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=None,
+                   help="piles of seeds 0..K-1, K >= 2 (default 2 with --quick, else 3)")
+    p.add_argument("--quiet", action="store_true", help="print only the output paths")
+    p.set_defaults(func=_run_accuracy)
+    return p
+
+
+def _run_accuracy(args, parser):
+    if args.t_end is not None and _whole(args.t_end, 1e-3) is None:
+        parser.error(f"--t-end {args.t_end} s must be a whole number of milliseconds")
+    from . import accuracy
+
+    log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
+    try:
+        accuracy.run(args.out, quick=args.quick, preset=args.preset, n=args.n, t_end=args.t_end,
+                     seeds=args.seeds, log=log)
+    except ValueError as e:
+        parser.error(str(e))
+    stem = os.path.join(args.out, f"accuracy-{args.preset}")
+    print("\n".join(stem + ext for ext in (".csv", ".png", ".md")))
+    return 0
+
+
+_COMMANDS = (_add_demo, _add_paper, _add_crosscheck, _add_accuracy)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -27,7 +27,7 @@ from ._run import CD_RECORDABLE
 from .records import need
 from . import scenes
 
-__all__ = ["run", "PaperRun", "make_figure", "write_figures", "figure_times", "paper_particles", "crosscheck", "compare",
+__all__ = ["run", "PaperRun", "make_figure", "write_figures", "figure_times", "paper_particles", "crosscheck", "compare", "paper_solver",
            "PAPER_T_END", "ENGINES", "FIGURE_TIMES"]
 
 PAPER_T_END = 0.1
@@ -78,7 +78,7 @@ def _check_engine(engine):
 
 
 def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed: int = 0,
-        t_end: float = PAPER_T_END, every: float = 1e-3, dt: float = 1e-5, sweeps: int = 20,
+        t_end: float = PAPER_T_END, every: float = 1e-3, dt: float | None = None, sweeps: int | None = None,
         tc: float = 1e-5, progress: bool | None = None, **param_overrides) -> PaperRun:
     """One falling pile: a ``PaperRun`` (scene, params, final, records, meta).
 
@@ -86,7 +86,7 @@ def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed:
     removed) run to ``t_end`` (s) with ``engine`` "cd" (``jaxgran.simulate``,
     ``Solver(dt, sweeps)``) or "ed" (``jaxgran.ed.simulate`` with the TC model
     ``tc``), recording states, impacts, impulses and wall impulses every
-    ``every`` s.  ``meta`` is a JSON-ready dict of the run's settings and wall
+    ``every`` s; ``dt``/``sweeps`` None take ``Solver.preset("paper")``'s.  ``meta`` is a JSON-ready dict of the run's settings and wall
     time.  Figure k needs ``every <= figures.required_every(k)``.  ``progress``:
     a progress bar (None: for runs longer than 2 s; see ``jaxgran.simulate``).
     """
@@ -95,7 +95,8 @@ def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed:
     t0 = time.perf_counter()
     if engine == "cd":
         import jaxgran
-        solver = jaxgran.Solver(dt=dt, sweeps=sweeps)
+        solver = paper_solver(dt, sweeps)
+        dt, sweeps = solver.dt, solver.sweeps
         final, rec = jaxgran.simulate(scene, params, state, solver, t_end, record=RECORD, every=every,
                                       progress=progress)
         settings = dict(dt=dt, sweeps=sweeps, x64=bool(np.asarray(state.x).dtype == np.float64))
@@ -109,6 +110,12 @@ def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed:
                 params={k: float(getattr(params, k)) for k in
                         ("eps", "eps_wall", "mu", "mu_wall", "beta0", "beta0_wall")}, **settings)
     return PaperRun(scene, params, final, rec, meta)
+
+
+def paper_solver(dt=None, sweeps=None):
+    """``Solver.preset("paper")`` with ``dt``/``sweeps`` replaced where given (not None)."""
+    from ._types import Solver
+    return Solver.preset("paper", **{k: v for k, v in (("dt", dt), ("sweeps", sweeps)) if v is not None})
 
 
 def _figure_args(number, records, scene, preset, t_end, every):
@@ -211,8 +218,8 @@ def _profile_l1(rec_cd, rec_ed, profile, t):
 
 
 def crosscheck(preset: str = "b", seeds: int = 3, out: str = "jaxgran-crosscheck", *, n: int = scenes.PAPER_N,
-               t_end: float = PAPER_T_END, every: float = 1e-3, dt: float = 1e-5, sweeps: int = 20,
-               tc: float = 1e-5, progress: bool | None = None, log=print) -> dict:
+               t_end: float = PAPER_T_END, every: float = 1e-3, dt: float | None = None,
+               sweeps: int | None = None, tc: float = 1e-5, progress: bool | None = None, log=print) -> dict:
     """Run both engines on the relaxed piles of seeds 0..seeds-1 and compare them.
 
     Writes into ``out``: ``crosscheck-<preset>.md`` (the table: ``compare`` per
@@ -225,6 +232,8 @@ def crosscheck(preset: str = "b", seeds: int = 3, out: str = "jaxgran-crosscheck
     """
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
         raise ValueError(f"seeds must be an int >= 1, got {seeds!r}")
+    solver = paper_solver(dt, sweeps)       # None: the "paper" preset's
+    dt, sweeps = solver.dt, solver.sweeps
     runs, rows = [], []
     for s in range(seeds):
         pair = {}

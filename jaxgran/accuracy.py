@@ -1,0 +1,555 @@
+"""What accuracy costs in time: a grid over the CD solver's knobs, each point with its
+wall time and its errors against references, written as a CSV and a chart.
+
+    rows = jaxgran.accuracy.run("out", quick=True, preset="b")     # or: jaxgran accuracy --out out --quick
+
+The grid varies one knob at a time around a base point (``BASE``): the step ``dt``,
+the Gauss-Seidel ``sweeps``, the early-exit ``tol`` (m/s; the sweeps are then a cap)
+and ``accelerate``.  Each point runs
+
+- the closed forms (``CASES``): an oblique binary collision against
+  ``jaxgran.collision``; a bouncing ball's apex ratio against eps^2; a sliding,
+  spinning sphere's rolling velocity (v0 + q R w0) / (1 + q); a sphere rolling
+  down an incline at g sin(a) / (1 + q); a static column's floor force against
+  its weight (frictionless side walls, so the floor carries all of it).  Error:
+  relative, dimensionless.
+- the paper's falling pile (``scenes.falling_pile(preset)``, relaxed piles of
+  several seeds, bottom removed at t = 0) against the event-driven engine on the
+  same piles, through ``jaxgran.paper.compare`` (the distances ``jaxgran
+  crosscheck`` reports): the centre of mass's fall z(t) - z(0) (largest
+  difference over the run), K(z, t), pp(z, t), the side-wall
+  impulse and the time of the dynamic arch (the first crack,
+  ``observables.first_crack``; the run's end when none opens).  Each error is the
+  mean over seeds of the CD-ED distance divided by the mean ED-ED distance between
+  seeds: below 1, CD is as close to ED as another seed of ED is.  ``score`` is the
+  largest of the five.
+
+Wall times are of warm runs: the compile is timed apart (``compile_s``).  Rows with
+``knob`` "ed" hold the ED engine's own time on the pile.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+import os
+import time
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import io, scenes
+from . import observables as ob
+from ._accuracy import AccuracyWarning
+from ._types import Params, Scene, Solver, State, Walls
+
+__all__ = ["run", "grid", "points", "pareto_front", "pick", "CASES", "PILE_ERRORS", "BASE", "KNOBS",
+           "QUICK_KNOBS", "QUICK_BASE", "column", "case_error", "pile_errors", "write_table", "COLUMNS",
+           "LMGC90_SECONDS", "read_csv", "chart", "peers"]
+
+BASE = dict(dt=2e-5, sweeps=20, tol=0.0, accelerate=False)
+"""The point the full grid varies one knob at a time around."""
+KNOBS = {"dt": (1e-4, 5e-5, 2e-5, 1e-5, 5e-6), "sweeps": (5, 10, 20, 50),
+         "tol": (0.0, 1e-5, 1e-4, 1e-3), "accelerate": (False, True)}
+"""The full grid's values per knob (tol in m/s, with ``sweeps`` the cap)."""
+QUICK_BASE = dict(dt=5e-5, sweeps=20, tol=0.0, accelerate=False)
+QUICK_KNOBS = {"dt": (1e-4, 5e-5), "sweeps": (10, 20)}
+"""Quick mode: two values of dt and of sweeps (three distinct programs per case: each
+compiles for seconds); tol and accelerate only in the full grid."""
+
+PILE_RECORD = ("states", "impulse", "wall_impulse")
+"""What the CD pile runs record: what the five errors need (impacts are not: a smaller program)."""
+PILE_ERRORS = ("com", "kinetic", "pressure", "wall_impulse", "arch")
+COLUMNS = ("knob", "dt", "sweeps", "tol", "accelerate", "case", "error", "wall_s", "compile_s",
+           "mean_sweeps", "max_overlap_d")
+
+LMGC90_SECONDS = {1e-4: 30.0, 2e-5: 123.0}
+"""LMGC90 on the paper's 0.1 s fall on the development machine (dt 2e-5: 116-130 s), quoted, not run."""
+
+G = 9.81
+R, D = 5e-4, 1e-3
+MASS = 2500.0 * 4 / 3 * math.pi * R ** 3     # glass sphere, kg
+
+
+# ------------------------------------------------------------------ the grid
+
+
+def points(knobs: dict, base: dict) -> list:
+    """[(knob, solver settings)]: each knob's values with the others at ``base``."""
+    bad = set(knobs) - set(BASE)
+    if bad:
+        raise ValueError(f"unknown knob(s) {sorted(bad)}; the knobs are {sorted(BASE)}")
+    out = []
+    for knob, values in knobs.items():
+        for v in values:
+            out.append((knob, {**base, knob: v}))
+    return out
+
+
+def grid(quick: bool = False) -> list:
+    """The default grid of ``run``: ``points(QUICK_KNOBS, QUICK_BASE)`` or ``points(KNOBS, BASE)``."""
+    return points(QUICK_KNOBS, QUICK_BASE) if quick else points(KNOBS, BASE)
+
+
+def _solver(s):
+    return Solver(dt=float(s["dt"]), sweeps=int(s["sweeps"]), tol=float(s["tol"]), accelerate=bool(s["accelerate"]))
+
+
+def _key(s):
+    return (float(s["dt"]), int(s["sweeps"]), float(s["tol"]), bool(s["accelerate"]))
+
+
+# ------------------------------------------------------------------ closed forms
+
+
+def column(width: int, rows: int):
+    """(scene, state): a hexagonal column at rest, ``rows`` rows alternating ``width`` and
+    ``width - 1`` touching glass spheres (d = 1 mm), between walls x = 0 and x = width d,
+    on a floor at y = 0."""
+    n = rows // 2 * (2 * width - 1) + rows % 2 * width
+    x = scenes.hex_lattice(n, width * D, D, delta=0.0, rows_of=(width, width - 1))
+    scene = Scene(radius=jnp.full((n,), R), mass=jnp.full((n,), MASS),
+                  walls=Walls(left=0.0, right=width * D, bottom=0.0), gravity=(0.0, -G))
+    return scene, State(x=jnp.asarray(x), v=jnp.zeros((n, 2)), omega=jnp.zeros(n), t=0.0)
+
+
+def _ball_on_floor(x, v, omega, gravity=(0.0, -G)):
+    scene = Scene(radius=jnp.asarray(np.full(1, R)), mass=jnp.asarray(np.full(1, MASS)), walls=Walls(bottom=0.0),
+                  gravity=gravity)
+    return scene, State(x=jnp.asarray(np.array([x], float)), v=jnp.asarray(np.array([v], float)),
+                        omega=jnp.asarray(np.array([omega], float)), t=0.0)
+
+
+def _collision():
+    # an oblique, spinning pair in free space; contact after about 13 us
+    scene = Scene(radius=jnp.asarray(np.array([R, 0.7 * R])), mass=jnp.asarray(np.array([MASS, 2 * MASS])),
+                  gravity=(0.0, 0.0))
+    x = np.array([[0.0, 0.0], [1.7 * R + 1e-5, 3e-4]])
+    v = np.array([[0.5, 0.1], [-0.3, 0.0]])
+    w = np.array([100.0, -50.0])
+    state = State(x=jnp.asarray(x), v=jnp.asarray(v), omega=jnp.asarray(w), t=0.0)
+    params = Params(eps=0.9, mu=0.5, beta0=0.2)
+
+    def error(final, rec):
+        from ._law import collision
+        d0, u, reach = x[0] - x[1], v[0] - v[1], 1.7 * R
+        a, b, c = u @ u, 2 * d0 @ u, d0 @ d0 - reach ** 2
+        tc = (-b - math.sqrt(b * b - 4 * a * c)) / (2 * a)
+        n = (d0 + u * tc) / reach
+        ref = collision(n, v[0], w[0], v[1], w[1], R, 0.7 * R, MASS, 2 * MASS, 0.9, 0.5, 0.2)
+        want = np.concatenate([np.asarray(ref[0]), [float(ref[1]) * R], np.asarray(ref[2]), [float(ref[3]) * 0.7 * R]])
+        got = np.concatenate([np.asarray(final.v[0], float), [float(final.omega[0]) * R],
+                              np.asarray(final.v[1], float), [float(final.omega[1]) * 0.7 * R]])
+        return float(np.max(np.abs(got - want)) / np.max(np.abs(want)))
+    return scene, params, state, 2e-4, None, ("states",), error
+
+
+def _ball():
+    # h0 = 10 d: first impact at 45 ms, second at 117 ms; the apex after the first bounce
+    # from the state at 60 ms, in free flight
+    eps, h0 = 0.8, 10 * D
+    scene, params, state = scenes.bouncing_ball(h0, eps=eps, r=R)
+
+    def error(final, rec):
+        y, vy = float(final.x[0, 1]) - R, float(final.v[0, 1])
+        return abs((y + vy ** 2 / (2 * G)) / h0 / eps ** 2 - 1)
+    return scene, params, state, 0.06, None, ("states",), error
+
+
+def _slide():
+    q, v0, wc0 = 0.4, 0.1, 50.0                   # wc0: clockwise spin, rad/s
+    scene, state = _ball_on_floor([0.0, R], [v0, 0.0], -wc0)
+    v_roll = (v0 + q * R * wc0) / (1 + q)
+
+    def error(final, rec):
+        return max(abs(float(final.v[0, 0]) - v_roll), abs(-float(final.omega[0]) * R - v_roll)) / v_roll
+    return scene, Params(eps=0.5, mu=0.3, beta0=0.2), state, 0.05, None, ("states",), error
+
+
+def _incline():
+    # gravity tilted by 0.2 rad: rolls without slipping since tan(0.2) < (1 + q) mu / q
+    q, slope, t_end = 0.4, 0.2, 0.05
+    g = (G * math.sin(slope), -G * math.cos(slope))
+    scene, state = _ball_on_floor([0.0, R], [0.0, 0.0], 0.0, gravity=g)
+    v_want = g[0] / (1 + q) * t_end
+
+    def error(final, rec):
+        return abs(float(final.v[0, 0]) - v_want) / v_want
+    return scene, Params(eps=0.5, mu=0.5, beta0=0.2), state, t_end, None, ("states",), error
+
+
+def _column():
+    # frictionless side walls: with wall friction the weight's split between floor and walls
+    # is statically indeterminate; the floor force is averaged over the run's second half
+    scene, state = column(10, 10)
+    t_end = 0.004
+
+    def error(final, rec):
+        return abs(float(ob.floor_load(rec, scene)[-1]) - 1.0)
+    return scene, Params(eps=0.5, mu=0.5, beta0=0.2, mu_wall=0.0), state, t_end, t_end / 2, ("wall_impulse",), error
+
+
+CASES = {"collision": _collision, "ball": _ball, "slide": _slide, "incline": _incline, "column": _column}
+"""Closed-form cases: name -> builder of (scene, params, state, t_end, every, record, error(final, records))."""
+QUICK_CASES = ("ball", "slide")
+
+
+def _simulate(scene, params, state, solver, t_end, **kw):
+    import jaxgran
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AccuracyWarning)      # the grid's coarse points are meant to be coarse
+        return jaxgran.simulate(scene, params, state, solver, t_end, progress=False, **kw)
+
+
+def case_error(name: str, solver: Solver) -> dict:
+    """One closed-form case at ``solver``: ``{"error", "wall_s", "compile_s", "mean_sweeps",
+    "max_overlap_d"}``.  The case runs twice: the second, warm run is timed."""
+    if name not in CASES:
+        raise ValueError(f"case must be one of {sorted(CASES)}, got {name!r}")
+    scene, params, state, t_end, every, record, error = CASES[name]()
+    t0 = time.perf_counter()
+    _simulate(scene, params, state, solver, t_end, every=every, record=record)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    final, rec = _simulate(scene, params, state, solver, t_end, every=every, record=record)
+    wall = time.perf_counter() - t0
+    return dict(error=error(final, rec), wall_s=wall, compile_s=max(first - wall, 0.0),
+                mean_sweeps=rec["info"]["mean_sweeps"], max_overlap_d=rec["info"]["max_overlap"] / D)
+
+
+# ------------------------------------------------------------------ the falling pile
+
+
+def _times(t_end, every):
+    """Output times for the profiles: a quarter, half, three quarters of the run and its end."""
+    k = int(round(t_end / every))
+    return tuple(sorted({max(1, int(round(k * f))) * every for f in (0.25, 0.5, 0.75, 1.0)}))
+
+
+def _distances(a, b, scene, t_end, every):
+    """The five pile distances between two runs of one pile (``paper.compare``)."""
+    from .paper import compare
+    # pp(z) over 5 ms as in the paper's Fig. 6, less in short runs; whole recording intervals
+    window = max(1, int(round(min(5e-3, t_end / 4) / every))) * every
+    c = compare(a, b, scene, times=_times(t_end, every), window=window)
+    mean = lambda prefix: float(np.nanmean([v for k, v in c.items() if k.startswith(prefix)] or [np.nan]))
+    # no crack by the end of the run: the arch time is censored at the run's end
+    arch = lambda t: t_end if math.isnan(t) else t
+    # the fall of the centre of mass, z(t) - z(0): two seeds' piles start at slightly
+    # different heights, which is not the spread chaos gives
+    za, zb = (ob.centre_of_mass(r, scene)["z"] for r in (a, b))
+    com = float(np.max(np.abs((za - za[0]) - (zb - zb[0]))))
+    return dict(com=com, kinetic=mean("kinetic_l1_"), pressure=mean("pressure_l1_"),
+                wall_impulse=abs(c["wall_impulse_cd"] - c["wall_impulse_ed"]),
+                arch=abs(arch(c["crack_cd_t"]) - arch(c["crack_ed_t"])))
+
+
+def pile_errors(cd_runs, ed_runs, scene, t_end, every) -> dict:
+    """Each pile error (``PILE_ERRORS``) as the mean over seeds of the CD-ED distance over the
+    mean ED-ED distance between seeds (all pairs), and ``score``, the largest.  Needs two seeds
+    or more.  The arch time's spread is floored at the recording interval ``every``."""
+    if len(ed_runs) < 2 or len(cd_runs) != len(ed_runs):
+        raise ValueError(f"need one CD run per ED run and two seeds or more, got {len(cd_runs)} CD and "
+                         f"{len(ed_runs)} ED runs")
+    err = [_distances(c, e, scene, t_end, every) for c, e in zip(cd_runs, ed_runs)]
+    spread = [_distances(a, b, scene, t_end, every) for a, b in itertools.combinations(ed_runs, 2)]
+    out = {}
+    for k in PILE_ERRORS:
+        den = float(np.nanmean([s[k] for s in spread]))
+        den = max(den, every) if k == "arch" else max(den, 1e-300)
+        out[k] = float(np.nanmean([e[k] for e in err])) / den
+    out["score"] = float(np.nanmax([out[k] for k in PILE_ERRORS]))
+    return out
+
+
+def _pile_setup(preset, n, seeds, t_end, every, tc, log):
+    from . import paper
+    piles, ed_runs, ed_wall = [], [], []
+    for s in seeds:
+        r = paper.run(preset, "ed", n=n, seed=s, t_end=t_end, every=every, tc=tc, progress=False)
+        piles.append(scenes.falling_pile(preset, n=n, seed=s))
+        ed_runs.append(r.records)
+        ed_wall.append(r.meta["wall_seconds"])
+        log(f"ED seed {s}: {r.meta['wall_seconds']:.2f} s")
+    # the first ED run includes numba's loading of its compiled code
+    return piles, ed_runs, min(ed_wall)
+
+
+def _capacities(piles):
+    """Contact-buffer capacities for every seed's pile (seed 0's), the fastest
+    initial speed (m/s) and the largest radius (m): one cache layout for all seeds, so that
+    the seeds share one compiled program."""
+    import jaxgran
+    scene, _, state = piles[0]
+    c = jaxgran.init_contacts(scene, state, Solver()).contacts
+    vmax = max(float(np.max(np.linalg.norm(np.asarray(s.v, float), axis=-1))) for _, _, s in piles)
+    # seed 0's own sizes (they hold headroom): its built program is then reused; a seed that
+    # needs more overflows and simulate regrows its buffers
+    caps = dict(max_neighbors=c.max_neighbors, max_per_cell=c.max_per_cell, max_colors=c.max_colors)
+    return caps, vmax, float(np.max(np.asarray(scene.radius, float)))
+
+
+def _pile_point(piles, ed_runs, solver, t_end, every, capacities):
+    caps, vmax, rmax = capacities
+    # the skin simulate would choose (0.4 r_max, or three steps of the fastest particle), fixed
+    solver = solver.replace(skin=max(0.4 * rmax, 3.0 * vmax * solver.dt), **caps)
+    cd_runs, walls, compiles, sweeps, overlap = [], [], [], [], []
+    k_every = int(round(every / solver.dt))
+    for scene, params, state in piles:
+        kw = dict(every=every, record=PILE_RECORD, chunk_steps=k_every)
+        # a one-interval run compiles the chunk program the whole run then reuses
+        t0 = time.perf_counter()
+        _simulate(scene, params, state, solver, every, **kw)
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        _, rec = _simulate(scene, params, state, solver, t_end, **kw)
+        wall = time.perf_counter() - t0
+        cd_runs.append(rec)
+        walls.append(wall)
+        compiles.append(max(first - wall * every / t_end, 0.0))
+        sweeps.append(rec["info"]["mean_sweeps"])
+        overlap.append(rec["info"]["max_overlap"] / D)
+    errs = pile_errors(cd_runs, ed_runs, piles[0][0], t_end, every)
+    return errs, dict(wall_s=float(np.mean(walls)), compile_s=float(np.mean(compiles)),
+                      mean_sweeps=float(np.mean(sweeps)), max_overlap_d=float(np.max(overlap)))
+
+
+# ------------------------------------------------------------------ front and choice
+
+
+def pareto_front(cost, error) -> np.ndarray:
+    """Boolean mask of the points no other point beats in both ``cost`` and ``error``
+    (lower is better; NaN points are never on the front).  Ties: equal points are all kept."""
+    c, e = np.asarray(cost, float), np.asarray(error, float)
+    if c.shape != e.shape or c.ndim != 1:
+        raise ValueError(f"cost and error must be 1-d of one length, got shapes {c.shape} and {e.shape}")
+    ok = np.isfinite(c) & np.isfinite(e)
+    front = np.zeros(c.shape, bool)
+    for i in np.flatnonzero(ok):
+        beaten = ok & (c <= c[i]) & (e <= e[i]) & ((c < c[i]) | (e < e[i]))
+        front[i] = not beaten.any()
+    return front
+
+
+def pick(rows, below: float, case: str = "pile:score"):
+    """The cheapest row of ``case`` (by ``wall_s``) whose error is below ``below``, or None."""
+    ok = [r for r in rows if r["case"] == case and np.isfinite(r["error"]) and r["error"] < below]
+    return min(ok, key=lambda r: r["wall_s"]) if ok else None
+
+
+# ------------------------------------------------------------------ the command
+
+
+def run(out: str, *, quick: bool = False, preset: str = "b", knobs: dict | None = None, base: dict | None = None,
+        cases=None, n: int | None = None, t_end: float | None = None, seeds=None, every: float = 1e-3,
+        tc: float = 1e-5, pile: bool = True, log=print) -> list:
+    """Run the grid and write ``out/accuracy-<preset>.csv`` (``COLUMNS``, one row per point
+    and case), ``out/accuracy-<preset>.png`` (the chart) and ``out/accuracy-<preset>.md``
+    (the table, ``write_table``).  Returns the rows (dicts).
+
+    ``quick``: ``QUICK_KNOBS`` around ``QUICK_BASE``, the cases ``QUICK_CASES``, a pile of
+    120 spheres for 0.02 s, seeds 0 and 1; else ``KNOBS`` around ``BASE``, every case, the
+    paper's pile (1562 spheres) for 0.1 s, seeds 0-2.  ``knobs``/``base``/``cases``/``n``/
+    ``t_end`` (s)/``seeds`` (an int: 0..k-1, or a sequence) override either.  ``pile=False``
+    skips the pile (closed forms only).  ``every`` (s): the pile's recording interval;
+    ``tc`` (s): ED's TC model.
+    """
+    if preset not in scenes.PRESETS:
+        raise ValueError(f"preset must be one of {sorted(scenes.PRESETS)}, got {preset!r}")
+    knobs = knobs if knobs is not None else (QUICK_KNOBS if quick else KNOBS)
+    base = base if base is not None else (QUICK_BASE if quick else BASE)
+    cases = tuple(cases if cases is not None else (QUICK_CASES if quick else CASES))
+    bad = [c for c in cases if c not in CASES]
+    if bad:
+        raise ValueError(f"unknown case(s) {bad}; the cases are {sorted(CASES)}")
+    n = n if n is not None else (120 if quick else scenes.PAPER_N)
+    t_end = t_end if t_end is not None else (0.02 if quick else 0.1)
+    seeds = seeds if seeds is not None else (2 if quick else 3)
+    seeds = tuple(range(seeds)) if isinstance(seeds, (int, np.integer)) else tuple(seeds)
+    if pile and len(seeds) < 2:
+        raise ValueError(f"the pile's errors need two seeds or more, got seeds={seeds!r}")
+    pts = points(knobs, base)
+    for _, s in pts:
+        _solver(s)                       # bad settings fail before anything runs
+        if pile and abs(every / s["dt"] - round(every / s["dt"])) > 1e-6 * every / s["dt"]:
+            raise ValueError(f"dt = {s['dt']!r} s must divide the pile's recording interval every = {every!r} s")
+
+    rows, done = [], {}
+    peers(log)
+    if pile:
+        piles, ed_runs, ed_wall = _pile_setup(preset, n, seeds, t_end, every, tc, log)
+        capacities = _capacities(piles)
+        rows.append(dict(knob="ed", dt=math.nan, sweeps=0, tol=math.nan, accelerate=False, case="pile:ed",
+                         error=math.nan, wall_s=ed_wall, compile_s=0.0, mean_sweeps=math.nan, max_overlap_d=math.nan))
+    for knob, s in pts:
+        key = _key(s)
+        if key not in done:
+            solver, found = _solver(s), []
+            for c in cases:
+                found.append((c, case_error(c, solver)))
+            if pile:
+                errs, cost = _pile_point(piles, ed_runs, solver, t_end, every, capacities)
+                found += [(f"pile:{k}", dict(error=v, **cost)) for k, v in errs.items()]
+            done[key] = found
+            log(f"dt {s['dt']:g} sweeps {s['sweeps']} tol {s['tol']:g} accelerate {s['accelerate']}: "
+                + ", ".join(f"{c} {r['error']:.3g}" for c, r in found))
+        for c, r in done[key]:
+            rows.append(dict(knob=knob, **s, case=c, **r))
+    meta = dict(preset=preset, n=n, t_end=t_end, seeds=seeds, every=every, tc=tc, quick=quick)
+    os.makedirs(out, exist_ok=True)
+    stem = os.path.join(out, f"accuracy-{preset}")
+    with io.atomic_write(stem + ".csv", "w") as f:
+        _write_csv(f, rows)
+    io.atomic_savefig(chart(rows, meta), stem + ".png", dpi=110)
+    with io.atomic_write(stem + ".md", "w") as f:
+        f.write(write_table(rows, meta))
+    log("\n".join((stem + ".csv", stem + ".png", stem + ".md")))
+    return rows
+
+
+def _write_csv(f, rows):
+    w = csv.DictWriter(f, fieldnames=COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in COLUMNS})
+
+
+def read_csv(path) -> list:
+    """The rows of a CSV ``run`` wrote, with numbers as floats/ints and accelerate as bool."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k in ("dt", "tol", "error", "wall_s", "compile_s", "mean_sweeps", "max_overlap_d"):
+            r[k] = float(r[k])
+        r["sweeps"] = int(r["sweeps"])
+        r["accelerate"] = r["accelerate"] == "True"
+    return rows
+
+
+def _label(r):
+    return f"dt {r['dt']:g}, {r['sweeps']} sw, tol {r['tol']:g}" + (", acc" if r["accelerate"] else "")
+
+
+def write_table(rows, meta: dict) -> str:
+    """Markdown: one line per distinct point (the pile's errors over ED's spread, the worst
+    closed-form error, the wall times), the Pareto front starred, and the presets' picks."""
+    by_point = {}
+    for r in rows:
+        if r["knob"] == "ed":
+            continue
+        by_point.setdefault(_key(r), {})[r["case"]] = r
+    ed = [r for r in rows if r["knob"] == "ed"]
+    pile = any("pile:score" in p for p in by_point.values())
+    keys = list(by_point)
+    score = [by_point[k]["pile:score"]["error"] if pile else math.nan for k in keys]
+    wall = [by_point[k]["pile:score"]["wall_s"] if pile else math.nan for k in keys]
+    front = pareto_front(wall, score) if pile else np.zeros(len(keys), bool)
+    closed = [c for c in CASES if any(c in p for p in by_point.values())]
+    head = ["dt (s)", "sweeps", "tol (m/s)", "acc."]
+    if pile:
+        head += [f"pile {k}" for k in PILE_ERRORS] + ["pile score", "pile s", "front"]
+    head += [f"{c} err" for c in closed] + ["closed-form s"]
+    seeds = meta.get("seeds", ())
+    lines = [f"# Accuracy against cost, preset ({meta['preset']})", "",
+             f"Generated by `jaxgran accuracy` ({'quick' if meta.get('quick') else 'full'} grid). Pile: "
+             f"{meta['n']} spheres, 0-{meta['t_end']:g} s, seeds {', '.join(map(str, seeds))}; pile errors are "
+             "CD-ED distances over the ED seed-to-seed spread (below 1: as good as another seed). "
+             "Closed-form errors are relative. Times are warm wall seconds (compile apart)."
+             + (f" ED on the pile: {ed[0]['wall_s']:.3g} s." if ed else ""), "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for i, k in enumerate(keys):
+        p = by_point[k]
+        cells = [f"{k[0]:g}", str(k[1]), f"{k[2]:g}", "yes" if k[3] else "no"]
+        if pile:
+            cells += [f"{p[f'pile:{e}']['error']:.3g}" for e in PILE_ERRORS]
+            cells += [f"{score[i]:.3g}", f"{wall[i]:.3g}", "*" if front[i] else ""]
+        cells += [f"{p[c]['error']:.2e}" if c in p else "" for c in closed]
+        cells += [f"{sum(p[c]['wall_s'] for c in closed if c in p):.3g}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    if pile:
+        lines.append("")
+        for name, below in (("quick", 3.0), ("paper", 1.0), ("reference", 0.1)):
+            r = pick(rows, below)
+            lines.append(f"- cheapest point with pile score < {below:g} (`{name}`): "
+                         + (f"{_label(r)}, {r['wall_s']:.3g} s" if r else "none in this grid"))
+    return "\n".join(lines) + "\n"
+
+
+def chart(rows, meta: dict):
+    """The chart: error against warm wall time, one curve per knob, the Pareto front circled,
+    ED's time as a vertical line; the pile's score (left) and the worst closed-form error (right)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12.0, 5.0), layout="constrained")
+    axes = fig.subplots(1, 2)
+    pts = [r for r in rows if r["knob"] != "ed"]
+    colours = dict(zip(BASE, ("tab:blue", "tab:orange", "tab:green", "tab:red")))
+    by_point = {}
+    for r in pts:
+        by_point.setdefault((r["knob"], _key(r)), []).append(r)
+    panels = ((axes[0], "pile:score", "pile error / ED seed spread (largest of five)"),
+              (axes[1], None, "worst closed-form relative error"))
+    for ax, case, ylabel in panels:
+        xs, ys = [], []
+        for knob in BASE:
+            line = []
+            for (k, key), rs in by_point.items():
+                if k != knob:
+                    continue
+                if case:
+                    hit = [r for r in rs if r["case"] == case]
+                    if not hit:
+                        continue
+                    line.append((hit[0]["wall_s"], hit[0]["error"], key))
+                else:
+                    closed = [r for r in rs if not r["case"].startswith("pile:")]
+                    if closed:
+                        line.append((sum(r["wall_s"] for r in closed), max(r["error"] for r in closed), key))
+            line.sort()
+            if line:
+                ax.plot([p[0] for p in line], [p[1] for p in line], "o-", color=colours[knob], label=knob, ms=4)
+                for w, e, key in line:
+                    value = {"dt": f"{key[0]:g}", "sweeps": str(key[1]), "tol": f"{key[2]:g}",
+                             "accelerate": "on" if key[3] else "off"}[knob]
+                    ax.annotate(value, (w, e), fontsize=6, xytext=(3, 3), textcoords="offset points",
+                                color=colours[knob])
+                xs += [p[0] for p in line]
+                ys += [p[1] for p in line]
+        if xs:
+            front = pareto_front(xs, ys)
+            fx, fy = np.asarray(xs)[front], np.asarray(ys)[front]
+            order = np.argsort(fx)
+            ax.plot(fx[order], fy[order], "k--", lw=0.8, zorder=0)
+            ax.scatter(fx, fy, s=90, facecolors="none", edgecolors="k", label="Pareto front")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("wall time, s (warm, compile apart)")
+        ax.set_ylabel(ylabel)
+    ed = [r for r in rows if r["knob"] == "ed"]
+    if ed:
+        axes[0].axvline(ed[0]["wall_s"], color="gray", lw=1.2, label=f"ED engine ({ed[0]['wall_s']:.3g} s)")
+        axes[0].axhline(1.0, color="gray", lw=0.6, ls=":")
+    for ax in axes:
+        if ax.has_data():
+            ax.legend(fontsize=7)
+    fig.suptitle(f"Accuracy against cost, preset ({meta['preset']}): pile of {meta['n']} spheres, "
+                 f"0-{meta['t_end']:g} s, seeds {', '.join(map(str, meta['seeds']))}", fontsize=10)
+    return fig
+
+
+def peers(log=print) -> dict:
+    """Optional peer engines: pymunk if importable (never required).  Returns {name: note}."""
+    out = {}
+    try:
+        import pymunk  # noqa: F401
+    except ImportError:
+        out["pymunk"] = "not installed"
+    else:
+        out["pymunk"] = ("installed, not run: its contact law (restitution and Coulomb friction) cannot "
+                         "express the paper's maximum tangential restitution beta0")
+    log(f"pymunk: {out['pymunk']}")
+    out["LMGC90"] = ("quoted, not run: the paper's 0.1 s fall took 30 s at dt 1e-4 and 116-130 s at dt 2e-5 "
+                     "on the development machine")
+    return out

@@ -1,0 +1,135 @@
+"""The accuracy-against-cost chart (``jaxgran accuracy``) and the Solver presets chosen from it."""
+
+import math
+
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from jaxgran import accuracy, cli
+from jaxgran._types import SOLVER_PRESETS
+
+# one point and one 1-sphere case: few programs to compile, the ball's shared with the
+# closed-form test below
+ONE_POINT = dict(dt=1e-4, sweeps=20, tol=0.0, accelerate=False)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("accuracy")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(accuracy, "QUICK_KNOBS", {"dt": (1e-4,)})
+    mp.setattr(accuracy, "QUICK_BASE", ONE_POINT)
+    mp.setattr(accuracy, "QUICK_CASES", ("ball",))
+    try:
+        assert cli.main(["accuracy", "--quick", "--out", str(out), "--t-end", "0.01", "--quiet"]) == 0
+    finally:
+        mp.undo()
+    return out
+
+
+def test_the_command_writes_the_csv_the_chart_and_the_table(quick_run):
+    rows = accuracy.read_csv(quick_run / "accuracy-b.csv")
+    cases = [r["case"] for r in rows]
+    assert list(rows[0]) == list(accuracy.COLUMNS)
+    assert cases == ["pile:ed", "ball"] + [f"pile:{k}" for k in accuracy.PILE_ERRORS] + ["pile:score"]
+    ed = rows[0]
+    assert ed["knob"] == "ed" and ed["wall_s"] > 0
+    ball, score = rows[1], rows[-1]
+    assert (ball["dt"], ball["sweeps"], ball["tol"], ball["accelerate"]) == (1e-4, 20, 0.0, False)
+    assert ball["wall_s"] > 0 and ball["compile_s"] >= 0 and ball["mean_sweeps"] == 20
+    assert 0 <= ball["error"] < 1e-3
+    pile = {r["case"][5:]: r["error"] for r in rows[2:]}
+    assert all(np.isfinite(v) and v >= 0 for v in pile.values())
+    assert score["error"] == pytest.approx(max(pile[k] for k in accuracy.PILE_ERRORS), rel=1e-5)
+    png = (quick_run / "accuracy-b.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    import matplotlib.image
+    assert matplotlib.image.imread(str(quick_run / "accuracy-b.png")).shape[0] > 100
+    table = (quick_run / "accuracy-b.md").read_text()
+    assert "| 0.0001 | 20 | 0 | no |" in table and "pile score" in table and "(`paper`)" in table
+
+
+def test_the_closed_form_error_grows_at_a_coarse_step():
+    # the apex after a bounce: exact to float32 at 0.1 ms, 2 % off at 2 ms (the 0.44 m/s ball
+    # then sinks a third of its diameter into the floor in one step)
+    fine = accuracy.case_error("ball", jg.Solver(**ONE_POINT))
+    coarse = accuracy.case_error("ball", jg.Solver(**{**ONE_POINT, "dt": 2e-3}))
+    assert fine["error"] < 1e-5
+    assert coarse["error"] > 100 * fine["error"] and coarse["error"] > 5e-3
+
+
+def test_pareto_front_keeps_the_points_nothing_beats_in_time_and_error():
+    cost = [1.0, 2.0, 3.0, 2.5, 4.0, 1.0, math.nan, 5.0]
+    err = [5.0, 2.0, 1.0, 3.0, 1.0, 6.0, 0.01, 0.5]
+    assert accuracy.pareto_front(cost, err).tolist() == [True, True, True, False, False, False, False, True]
+    assert accuracy.pareto_front([1.0, 1.0], [2.0, 2.0]).tolist() == [True, True]      # ties both stay
+    with pytest.raises(ValueError, match="one length"):
+        accuracy.pareto_front([1.0], [1.0, 2.0])
+
+
+def test_pick_takes_the_cheapest_point_below_the_threshold():
+    rows = [dict(case="pile:score", error=e, wall_s=w) for e, w in ((0.5, 9.0), (0.9, 4.0), (2.0, 1.0), (math.nan, 0.1))]
+    rows.append(dict(case="ball", error=0.0, wall_s=0.01))
+    assert accuracy.pick(rows, 1.0)["wall_s"] == 4.0
+    assert accuracy.pick(rows, 3.0)["wall_s"] == 1.0
+    assert accuracy.pick(rows, 0.1) is None
+
+
+def test_grid_varies_one_knob_at_a_time_and_rejects_unknown_knobs_and_cases(tmp_path):
+    pts = accuracy.grid()
+    assert len([p for k, p in pts if k == "dt"]) >= 5 and len([p for k, p in pts if k == "sweeps"]) >= 4
+    for knob, p in pts:
+        assert all(p[k] == accuracy.BASE[k] for k in accuracy.BASE if k != knob)
+    with pytest.raises(ValueError, match="'omega'"):
+        accuracy.points({"omega": (1,)}, accuracy.BASE)
+    with pytest.raises(ValueError, match="'teapot'"):
+        accuracy.run(tmp_path, cases=("teapot",), pile=False)
+    with pytest.raises(ValueError, match="'c'"):
+        accuracy.run(tmp_path, preset="c")
+    with pytest.raises(ValueError, match="every"):
+        accuracy.run(tmp_path, knobs={"dt": (3e-4,)}, base=ONE_POINT, cases=(), n=120)
+
+
+def test_solver_presets_have_the_documented_values_and_take_overrides():
+    for name in ("quick", "paper", "reference"):
+        s = jg.Solver.preset(name)
+        assert isinstance(s, jg.Solver)
+        assert (s.dt, s.sweeps) == (SOLVER_PRESETS[name]["dt"], SOLVER_PRESETS[name]["sweeps"])
+    assert (jg.Solver.preset("paper").dt, jg.Solver.preset("paper").sweeps) == (2e-5, 20)
+    assert jg.Solver.preset("quick").dt > jg.Solver.preset("paper").dt > jg.Solver.preset("reference").dt
+    s = jg.Solver.preset("paper", sweeps=7, accelerate=True)
+    assert (s.dt, s.sweeps, s.accelerate) == (2e-5, 7, True)
+    with pytest.raises(ValueError, match="'fast'.*paper"):
+        jg.Solver.preset("fast")
+    with pytest.raises(ValueError, match="sweeps"):
+        jg.Solver.preset("paper", sweeps=0)
+
+
+def test_the_paper_commands_default_to_the_paper_preset():
+    p = cli.build_parser()
+    for argv in (["demo"], ["paper", "--all"], ["crosscheck"]):
+        args = p.parse_args(argv)
+        assert args.dt is None and args.sweeps is None          # resolved to the preset when run
+    from jaxgran import paper
+    assert paper.paper_solver() == jg.Solver.preset("paper")
+    assert paper.paper_solver(dt=1e-5).dt == 1e-5
+
+
+@pytest.mark.slow
+def test_the_quick_grid_runs_as_shipped(tmp_path):
+    rows = accuracy.run(tmp_path, quick=True, log=lambda *a: None)
+    assert {r["knob"] for r in rows} == {"ed", "dt", "sweeps"}
+    assert (tmp_path / "accuracy-b.png").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["a", "b"])
+def test_the_paper_preset_lands_within_the_ed_spread_on_a_reduced_pile(tmp_path, preset):
+    # 120 spheres for 0.03 s, 3 seeds: every pile error below the ED seed-to-seed spread
+    paper = SOLVER_PRESETS["paper"]
+    rows = accuracy.run(tmp_path, preset=preset, knobs={"dt": (paper["dt"],)}, base={**accuracy.BASE, **paper},
+                        cases=(), n=120, t_end=0.03, seeds=3, log=lambda *a: None)
+    errs = {r["case"]: r["error"] for r in rows if r["case"].startswith("pile:") and r["knob"] != "ed"}
+    assert set(errs) == {f"pile:{k}" for k in accuracy.PILE_ERRORS} | {"pile:score"}
+    assert errs["pile:score"] < 1.0, errs
