@@ -1,4 +1,4 @@
-"""The benchmarks' problems: the paper's scene and a hexagonal column.
+"""The benchmarks' problems: the paper's scene and a hexagonal column (``jaxgran.accuracy.column``).
 
 The paper's scene (Luding et al. 1996) comes from ``jaxgran.scenes.falling_pile``: glass
 spheres of d = 1 mm in a channel of width L = 20.2 d, started on a triangular lattice of
@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import math
 
-import jax.numpy as jnp
-
-import jaxgran as jg
-from jaxgran.scenes import PAPER_N, falling_pile, hex_lattice
+from jaxgran.accuracy import column   # the static column lives with the accuracy grid (one copy)
+from jaxgran.scenes import PAPER_N, falling_pile
 
 __all__ = ["D", "MASS", "paper_scene", "column"]
 
@@ -27,13 +25,3 @@ def paper_scene(n=PAPER_N, v_rms=0.05, delta=0.01, bottom=True, seed=0, **overri
     seeded velocities of rms ``v_rms``, a floor at y = 0 if ``bottom``."""
     return falling_pile("b", n=n, seed=seed, delta=delta, v_rms=v_rms, bottom=bottom, relaxed=False,
                         **overrides)
-
-
-def column(width, rows):
-    """(scene, state): a hexagonal column at rest, ``rows`` rows alternating ``width`` and
-    ``width - 1`` touching spheres, between walls x = 0 and x = width d, on a floor at y = 0."""
-    n = rows // 2 * (2 * width - 1) + rows % 2 * width
-    x = hex_lattice(n, width * D, D, delta=0.0, rows_of=(width, width - 1))
-    scene = jg.Scene(radius=jnp.full((n,), D / 2), mass=jnp.full((n,), MASS),
-                     walls=jg.Walls(left=0.0, right=width * D, bottom=0.0), gravity=(0.0, -9.81))
-    return scene, jg.State(x=jnp.asarray(x), v=jnp.zeros((n, 2)), omega=jnp.zeros(n), t=0.0)

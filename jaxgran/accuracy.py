@@ -11,8 +11,9 @@ and ``accelerate``.  Each point runs
   ``jaxgran.collision``; a bouncing ball's apex ratio against eps^2; a sliding,
   spinning sphere's rolling velocity (v0 + q R w0) / (1 + q); a sphere rolling
   down an incline at g sin(a) / (1 + q); a static column's floor force against
-  its weight (frictionless side walls, so the floor carries all of it).  Error:
-  relative, dimensionless.
+  its weight (frictionless side walls, so the floor carries all of it); an
+  elastic frictionless pile of 200 in a closed box keeping its energy (error
+  |E(T) - E(0)| / E_kin(0)).  Error: relative, dimensionless.
 - the paper's falling pile (``scenes.falling_pile(preset)``, relaxed piles of
   several seeds, bottom removed at t = 0) against the event-driven engine on the
   same piles, through ``jaxgran.paper.compare`` (the distances ``jaxgran
@@ -51,9 +52,9 @@ __all__ = ["run", "grid", "points", "pareto_front", "pick", "CASES", "PILE_ERROR
 
 BASE = dict(dt=2e-5, sweeps=20, tol=0.0, accelerate=False)
 """The point the full grid varies one knob at a time around."""
-KNOBS = {"dt": (1e-4, 5e-5, 2e-5, 1e-5, 5e-6), "sweeps": (5, 10, 20, 50),
-         "tol": (0.0, 1e-5, 1e-4, 1e-3), "accelerate": (False, True)}
-"""The full grid's values per knob (tol in m/s, with ``sweeps`` the cap)."""
+KNOBS = {"dt": (1e-4, 5e-5, 2e-5, 1e-5, 5e-6), "sweeps": (5, 10, 20, 50, 100),
+         "tol": (0.0, 1e-6, 1e-5, 1e-4, 1e-3), "accelerate": (False, True)}
+"""The full grid's values per knob (tol in m/s, with ``sweeps`` the cap; accelerate is on or off)."""
 QUICK_BASE = dict(dt=5e-5, sweeps=20, tol=0.0, accelerate=False)
 QUICK_KNOBS = {"dt": (1e-4, 5e-5), "sweeps": (10, 20)}
 """Quick mode: two values of dt and of sweeps (three distinct programs per case: each
@@ -191,7 +192,20 @@ def _column():
     return scene, Params(eps=0.5, mu=0.5, beta0=0.2, mu_wall=0.0), state, t_end, t_end / 2, ("wall_impulse",), error
 
 
-CASES = {"collision": _collision, "ball": _ball, "slide": _slide, "incline": _incline, "column": _column}
+def _energy():
+    # elastic, frictionless, in a closed box under gravity: energy is conserved
+    scene, params, state = scenes.falling_pile("b", n=200, delta=0.01, bottom=True, relaxed=False, eps=1.0,
+                                               eps_wall=1.0, mu=0.0, mu_wall=0.0, beta0=-1.0, beta0_wall=-1.0)
+    top = float(np.max(np.asarray(state.x)[:, 1])) + 2.5 * D
+    scene = scene.replace(walls=scene.walls.replace(top=top))
+    e = lambda rec: ob.energies(rec, scene)
+    def error(final, rec):
+        en = e(rec)
+        return abs(float(en["total"][-1] - en["total"][0])) / float(en["kinetic"][0] + en["rotational"][0])
+    return scene, params, state, 0.004, None, ("states",), error
+
+
+CASES = {"collision": _collision, "ball": _ball, "slide": _slide, "incline": _incline, "column": _column, "energy": _energy}
 """Closed-form cases: name -> builder of (scene, params, state, t_end, every, record, error(final, records))."""
 QUICK_CASES = ("ball", "slide")
 
@@ -377,6 +391,7 @@ def run(out: str, *, quick: bool = False, preset: str = "b", knobs: dict | None 
             raise ValueError(f"dt = {s['dt']!r} s must divide the pile's recording interval every = {every!r} s")
 
     rows, done = [], {}
+    meta = dict(preset=preset, n=n, t_end=t_end, seeds=seeds, every=every, tc=tc, quick=quick)
     peers(log)
     if pile:
         piles, ed_runs, ed_wall = _pile_setup(preset, n, seeds, t_end, every, tc, log)
@@ -397,7 +412,13 @@ def run(out: str, *, quick: bool = False, preset: str = "b", knobs: dict | None 
                 + ", ".join(f"{c} {r['error']:.3g}" for c, r in found))
         for c, r in done[key]:
             rows.append(dict(knob=knob, **s, case=c, **r))
-    meta = dict(preset=preset, n=n, t_end=t_end, seeds=seeds, every=every, tc=tc, quick=quick)
+        # after every point: a long grid stopped early keeps what it measured
+        _write(out, preset, rows, meta)
+    log("\n".join(_write(out, preset, rows, meta)))
+    return rows
+
+
+def _write(out, preset, rows, meta):
     os.makedirs(out, exist_ok=True)
     stem = os.path.join(out, f"accuracy-{preset}")
     with io.atomic_write(stem + ".csv", "w") as f:
@@ -405,8 +426,7 @@ def run(out: str, *, quick: bool = False, preset: str = "b", knobs: dict | None 
     io.atomic_savefig(chart(rows, meta), stem + ".png", dpi=110)
     with io.atomic_write(stem + ".md", "w") as f:
         f.write(write_table(rows, meta))
-    log("\n".join((stem + ".csv", stem + ".png", stem + ".md")))
-    return rows
+    return stem + ".csv", stem + ".png", stem + ".md"
 
 
 def _write_csv(f, rows):
@@ -543,7 +563,7 @@ def peers(log=print) -> dict:
     """Optional peer engines: pymunk if importable (never required).  Returns {name: note}."""
     out = {}
     try:
-        import pymunk  # noqa: F401
+        import pymunk  # noqa: F401  (optional peer: only whether it is there)
     except ImportError:
         out["pymunk"] = "not installed"
     else:
