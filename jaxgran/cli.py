@@ -5,7 +5,7 @@
 
     jaxgran paper (--figure K ... | --all) [--preset a|b] [--engine cd|ed] [--out DIR] ...
     jaxgran crosscheck [--preset a|b] [--seeds K] [--out DIR] ...
-    jaxgran accuracy --out DIR [--quick] [--preset a|b] [--n N] [--t-end S] [--seeds K]
+    jaxgran accuracy --out DIR [--quick] [--preset a|b] [--n N] [--t-end S] [--seeds K] [--cases LIST]
 
 Each command is one ``_add_<name>`` + ``_run_<name>`` pair registered in
 ``_COMMANDS``; the work itself lives in the library (``jaxgran.paper``).
@@ -311,6 +311,11 @@ def _add_accuracy(sub):
                    help="simulated time of the pile, s, whole ms (default 0.02 with --quick, else 0.1)")
     p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=None,
                    help="piles of seeds 0..K-1, K >= 2 (default 2 with --quick, else 3)")
+    p.add_argument("--cases", metavar="LIST", default=None,
+                   help="closed-form cases, comma-separated, of collision, ball, slide, incline, column, energy, "
+                        "or 'none' (default: ball,slide with --quick, else all)")
+    p.add_argument("--write-docs", metavar="FILE", default=None,
+                   help="also splice the table into this Markdown file (as docs/accuracy.md is made)")
     p.add_argument("--quiet", action="store_true", help="print only the output paths")
     p.set_defaults(func=_run_accuracy)
     return p
@@ -323,8 +328,9 @@ def _run_accuracy(args, parser):
 
     log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
     try:
+        cases = None if args.cases is None else () if args.cases == "none" else tuple(args.cases.split(","))
         accuracy.run(args.out, quick=args.quick, preset=args.preset, n=args.n, t_end=args.t_end,
-                     seeds=args.seeds, log=log)
+                     seeds=args.seeds, cases=cases, write_docs=args.write_docs, log=log)
     except ValueError as e:
         parser.error(str(e))
     stem = os.path.join(args.out, f"accuracy-{args.preset}")

@@ -133,3 +133,29 @@ def test_the_paper_preset_lands_within_the_ed_spread_on_a_reduced_pile(tmp_path,
     errs = {r["case"]: r["error"] for r in rows if r["case"].startswith("pile:") and r["knob"] != "ed"}
     assert set(errs) == {f"pile:{k}" for k in accuracy.PILE_ERRORS} | {"pile:score"}
     assert errs["pile:score"] < 1.0, errs
+
+
+def test_splice_replaces_only_its_own_block(tmp_path):
+    doc = tmp_path / "doc.md"
+    doc.write_text("# Title\n\ntext\n")
+    accuracy.splice(str(doc), "| a |\n", "b")
+    accuracy.splice(str(doc), "| c |\n", "a")
+    accuracy.splice(str(doc), "| new |\n", "b")
+    text = doc.read_text()
+    assert text.startswith("# Title\n\ntext\n") and "| a |" not in text
+    assert text.count("| new |") == 1 and text.count("| c |") == 1
+
+
+def test_the_docs_table_is_the_one_the_command_made_from_its_csv():
+    import json
+    import pathlib
+    root = pathlib.Path(__file__).resolve().parents[1] / "docs"
+    csvs = sorted((root / "accuracy").glob("accuracy-*.csv"))
+    assert csvs, "docs/accuracy/ holds no chart data"
+    text = (root / "accuracy.md").read_text()
+    for path in csvs:
+        preset = path.stem.split("-")[1]
+        meta = json.loads(path.with_suffix(".json").read_text())
+        table = accuracy.write_table(accuracy.read_csv(path), meta).rstrip()
+        block = text.split(f"<!-- begin accuracy-{preset} -->\n")[1].split(f"\n<!-- end accuracy-{preset} -->")[0]
+        assert block == table, f"docs/accuracy.md's table of preset {preset} is not the command's: rerun it"
