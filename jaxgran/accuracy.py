@@ -549,7 +549,8 @@ def chart(rows, meta: dict):
                     closed = [r for r in rs if not r["case"].startswith("pile:")]
                     if closed:
                         line.append((sum(r["wall_s"] for r in closed), max(r["error"] for r in closed), key))
-            line.sort()
+            # along the knob's values, so that the curve shows what turning it does
+            line.sort(key=lambda p: p[2][list(BASE).index(knob)])
             if line:
                 ax.plot([p[0] for p in line], [p[1] for p in line], "o-", color=colours[knob], label=knob, ms=4)
                 for w, e, key in line:
