@@ -13,7 +13,9 @@ and ``accelerate``.  Each point runs
   down an incline at g sin(a) / (1 + q); a static column's floor force against
   its weight (frictionless side walls, so the floor carries all of it); an
   elastic frictionless pile of 200 in a closed box keeping its energy (error
-  |E(T) - E(0)| / E_kin(0)).  Error: relative, dimensionless.
+  |E(T) - E(0)| / E_kin(0)); the bouncing ball's d(height at 60 ms)/d(drop height)
+  through ``jax.grad`` of ``rollout`` (NaN where tol > 0: no reverse mode through the
+  early exit).  Error: relative, dimensionless.
 - the paper's falling pile (``scenes.falling_pile(preset)``, relaxed piles of
   several seeds, bottom removed at t = 0) against the event-driven engine on the
   same piles, through ``jaxgran.paper.compare`` (the distances ``jaxgran
@@ -206,8 +208,43 @@ def _energy():
     return scene, params, state, 0.004, None, ("states",), error
 
 
-CASES = {"collision": _collision, "ball": _ball, "slide": _slide, "incline": _incline, "column": _column, "energy": _energy}
-"""Closed-form cases: name -> builder of (scene, params, state, t_end, every, record, error(final, records))."""
+def _ball_grad():
+    # d(height at 60 ms)/d(drop height) through jax.grad of rollout, against the closed form
+    # of one bounce: y = v1 s - g s^2 / 2, s = T - t1, t1 = sqrt(2 h0 / g), v1 = eps g t1
+    eps, h0, t_end = 0.8, 10 * D, 0.06
+    t1 = math.sqrt(2 * h0 / G)
+    want = ((1 + eps) * (t_end - t1) - eps * t1) / t1
+
+    def measure(solver):
+        import jax
+        import jaxgran
+        scene, params, state = scenes.bouncing_ball(h0, eps=eps, r=R)
+        state = jaxgran.init_contacts(scene, state, solver)
+        n_steps = int(round(t_end / solver.dt))
+
+        def height(h):
+            final, _, _ = jaxgran.rollout(scene, params, state.replace(x=state.x.at[0, 1].set(R + h)), solver,
+                                          n_steps)
+            return final.x[0, 1] - R
+        h = jnp.asarray(h0, state.x.dtype)
+        t0 = time.perf_counter()
+        try:
+            exe = jax.jit(jax.grad(height)).lower(h).compile()
+        except Exception:      # tol > 0: the sweeps are a while_loop, which reverse mode cannot take
+            return dict(error=math.nan, wall_s=math.nan, compile_s=math.nan, mean_sweeps=math.nan,
+                        max_overlap_d=math.nan)
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        got = float(exe(h))
+        return dict(error=abs(got - want) / abs(want), wall_s=time.perf_counter() - t0, compile_s=compile_s,
+                    mean_sweeps=float(solver.sweeps), max_overlap_d=math.nan)
+    return measure
+
+
+CASES = {"collision": _collision, "ball": _ball, "slide": _slide, "incline": _incline, "column": _column, "energy": _energy,
+         "ball_grad": _ball_grad}
+"""Closed-form cases: name -> builder of (scene, params, state, t_end, every, record, error(final, records)),
+or of a function solver -> the row's dict (``ball_grad``: a gradient, not a ``simulate`` run)."""
 QUICK_CASES = ("ball", "slide")
 
 
@@ -223,7 +260,10 @@ def case_error(name: str, solver: Solver) -> dict:
     "max_overlap_d"}``.  The case runs twice: the second, warm run is timed."""
     if name not in CASES:
         raise ValueError(f"case must be one of {sorted(CASES)}, got {name!r}")
-    scene, params, state, t_end, every, record, error = CASES[name]()
+    built = CASES[name]()
+    if callable(built):
+        return built(solver)
+    scene, params, state, t_end, every, record, error = built
     t0 = time.perf_counter()
     _simulate(scene, params, state, solver, t_end, every=every, record=record)
     first = time.perf_counter() - t0
@@ -494,7 +534,7 @@ def write_table(rows, meta: dict) -> str:
             cells += [f"{p[f'pile:{e}']['error']:.3g}" for e in PILE_ERRORS]
             cells += [f"{score[i]:.3g}", f"{wall[i]:.3g}", "*" if front[i] else ""]
         cells += [f"{p[c]['error']:.2e}" if c in p else "" for c in closed]
-        cells += [f"{sum(p[c]['wall_s'] for c in closed if c in p):.3g}"]
+        cells += [f"{np.nansum([p[c]['wall_s'] for c in closed if c in p]):.3g}"]
         lines.append("| " + " | ".join(cells) + " |")
     if pile:
         lines.append("")
@@ -547,7 +587,7 @@ def chart(rows, meta: dict):
                         continue
                     line.append((hit[0]["wall_s"], hit[0]["error"], key))
                 else:
-                    closed = [r for r in rs if not r["case"].startswith("pile:")]
+                    closed = [r for r in rs if not r["case"].startswith("pile:") and np.isfinite(r["error"])]
                     if closed:
                         line.append((sum(r["wall_s"] for r in closed), max(r["error"] for r in closed), key))
             # along the knob's values, so that the curve shows what turning it does

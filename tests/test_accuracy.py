@@ -159,3 +159,10 @@ def test_the_docs_table_is_the_one_the_command_made_from_its_csv():
         table = accuracy.write_table(accuracy.read_csv(path), meta).rstrip()
         block = text.split(f"<!-- begin accuracy-{preset} -->\n")[1].split(f"\n<!-- end accuracy-{preset} -->")[0]
         assert block == table, f"docs/accuracy.md's table of preset {preset} is not the command's: rerun it"
+
+
+@pytest.mark.slow
+def test_the_bouncing_balls_gradient_matches_the_closed_form_and_tol_gives_none():
+    # d y(60 ms) / d h0 = ((1 + eps)(T - t1) - eps t1) / t1 = -0.208 for one bounce
+    assert accuracy.case_error("ball_grad", jg.Solver(dt=1e-4, sweeps=20))["error"] < 1e-4
+    assert math.isnan(accuracy.case_error("ball_grad", jg.Solver(dt=1e-4, sweeps=20, tol=1e-4))["error"])
