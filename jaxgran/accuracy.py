@@ -241,8 +241,8 @@ def _ball_grad():
     return measure
 
 
-CASES = {"collision": _collision, "ball": _ball, "slide": _slide, "incline": _incline, "column": _column, "energy": _energy,
-         "ball_grad": _ball_grad}
+CASES = {"collision": _collision, "ball": _ball, "slide": _slide, "incline": _incline, "column": _column,
+         "energy": _energy, "ball_grad": _ball_grad}
 """Closed-form cases: name -> builder of (scene, params, state, t_end, every, record, error(final, records)),
 or of a function solver -> the row's dict (``ball_grad``: a gradient, not a ``simulate`` run)."""
 QUICK_CASES = ("ball", "slide")

@@ -312,8 +312,8 @@ def _add_accuracy(sub):
     p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=None,
                    help="piles of seeds 0..K-1, K >= 2 (default 2 with --quick, else 3)")
     p.add_argument("--cases", metavar="LIST", default=None,
-                   help="closed-form cases, comma-separated, of collision, ball, slide, incline, column, energy, ball_grad, "
-                        "or 'none' (default: ball,slide with --quick, else all)")
+                   help="closed-form cases, comma-separated, of collision, ball, slide, incline, column, "
+                        "energy, ball_grad, or 'none' (default: ball,slide with --quick, else all)")
     p.add_argument("--write-docs", metavar="FILE", default=None,
                    help="also splice the table into this Markdown file (as docs/accuracy.md is made)")
     p.add_argument("--quiet", action="store_true", help="print only the output paths")

@@ -27,8 +27,8 @@ from ._run import CD_RECORDABLE
 from .records import need
 from . import scenes
 
-__all__ = ["run", "PaperRun", "make_figure", "write_figures", "figure_times", "paper_particles", "crosscheck", "compare", "paper_solver",
-           "PAPER_T_END", "ENGINES", "FIGURE_TIMES"]
+__all__ = ["run", "PaperRun", "make_figure", "write_figures", "figure_times", "paper_particles", "crosscheck", "compare",
+           "paper_solver", "PAPER_T_END", "ENGINES", "FIGURE_TIMES"]
 
 PAPER_T_END = 0.1
 """s; the paper's figures cover the fall up to 0.08-0.1 s."""
@@ -86,7 +86,8 @@ def run(preset: str = "b", engine: str = "cd", *, n: int = scenes.PAPER_N, seed:
     removed) run to ``t_end`` (s) with ``engine`` "cd" (``jaxgran.simulate``,
     ``Solver(dt, sweeps)``) or "ed" (``jaxgran.ed.simulate`` with the TC model
     ``tc``), recording states, impacts, impulses and wall impulses every
-    ``every`` s; ``dt``/``sweeps`` None take ``Solver.preset("paper")``'s.  ``meta`` is a JSON-ready dict of the run's settings and wall
+    ``every`` s; ``dt``/``sweeps`` None take ``Solver.preset("paper")``'s.
+    ``meta`` is a JSON-ready dict of the run's settings and wall
     time.  Figure k needs ``every <= figures.required_every(k)``.  ``progress``:
     a progress bar (None: for runs longer than 2 s; see ``jaxgran.simulate``).
     """

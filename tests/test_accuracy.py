@@ -69,7 +69,8 @@ def test_pareto_front_keeps_the_points_nothing_beats_in_time_and_error():
 
 
 def test_pick_takes_the_cheapest_point_below_the_threshold():
-    rows = [dict(case="pile:score", error=e, wall_s=w) for e, w in ((0.5, 9.0), (0.9, 4.0), (2.0, 1.0), (math.nan, 0.1))]
+    pts = ((0.5, 9.0), (0.9, 4.0), (2.0, 1.0), (math.nan, 0.1))
+    rows = [dict(case="pile:score", error=e, wall_s=w) for e, w in pts]
     rows.append(dict(case="ball", error=0.0, wall_s=0.01))
     assert accuracy.pick(rows, 1.0)["wall_s"] == 4.0
     assert accuracy.pick(rows, 3.0)["wall_s"] == 1.0
