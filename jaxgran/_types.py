@@ -267,9 +267,12 @@ class Solver:
         return cls(**{**SOLVER_PRESETS[name], **overrides})
 
 
-# Chosen from the accuracy chart, docs/accuracy.md (pile (b); measured 2026-12-17 at reduced size,
-# see there).  "paper" is also the measurement on the 1562-sphere pile (b): CD's v_cm at
-# 0.1 s was -0.863 at dt 1e-4, -0.810 at 5e-5 (50 sweeps), -0.779 at 2e-5 (20 sweeps) against ED's -0.780.
+# Set 2026-12-17 from the measurement on the 1562-sphere pile (b) (CD's v_cm at 0.1 s:
+# -0.863 at dt 1e-4, -0.810 at 5e-5 with 50 sweeps, -0.779 at 2e-5 with 20, against ED's -0.780):
+# "quick" = the dt curve's 5e-5 point, "paper" = the chart's base point (2e-5, 20 sweeps),
+# "reference" = past its finest dt with 50 sweeps.  "paper" is within ED's seed spread on every
+# observable at 120 spheres, 3 seeds (slow test in tests/test_accuracy.py); the reduced chart of
+# docs/accuracy.md (400 spheres, 2 seeds) puts no point below 1 yet: rerun it at full size to pick them.
 SOLVER_PRESETS = {
     "quick": dict(dt=5e-5, sweeps=20),
     "paper": dict(dt=2e-5, sweeps=20),
