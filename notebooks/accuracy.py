@@ -25,8 +25,9 @@
 # (docs/accuracy.md).
 #
 # **Wall time**, full mode (the quick grid: a 120-sphere pile for 20 ms, two seeds, three
-# solver points, two closed forms): about 3-5 min as a script on the shared two-core
-# development machine under load, nearly all of it compiling (each point is a program).
+# solver points, two closed forms): 38 s as a test (`test_the_quick_grid_runs_as_shipped`) on
+# the shared two-core development machine at a load of about 5, and up to 5 min under heavier
+# load, nearly all of it compiling (each point is a program).
 # `JAXGRAN_SMOKE=1` runs one point on the bouncing ball only (no pile), which is how the
 # test suite runs it.  Figures show inline in a notebook; as a script they are written to
 # `$JAXGRAN_OUT` (default: a new temporary directory).
