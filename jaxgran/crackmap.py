@@ -112,13 +112,13 @@ def _csv_text(rows):
 
 
 def crackmap(preset: str = "a", mu_wall=MU_WALL, eps=EPS, seeds: int = 8, engine: str = "ed", out: str = ".",
-             *, n: int = scenes.PAPER_N, t_end: float = T_CRACK, every: float = 1e-3, dt: float = 1e-5,
-             sweeps: int = 20, tc: float = 1e-5, relaxed: bool = True, progress=None, executor=None) -> dict:
+             *, n: int = scenes.PAPER_N, t_end: float = T_CRACK, every: float = 1e-3, dt: float | None = None,
+             sweeps: int | None = None, tc: float = 1e-5, relaxed: bool = True, progress=None, executor=None) -> dict:
     """Run the crack map and write ``out/crackmap-<preset>-<engine>.{png,csv,npz}``
     atomically (the npz is the ``SweepResult``).  Returns {"rows", "paths", "result"}.
 
     engine "ed": ``jaxgran.ed.sweep`` (a process pool, or ``executor``);
-    "cd": ``jaxgran.sweep`` with ``Solver(dt, sweeps)``.  ``relaxed=False``: the
+    "cd": ``jaxgran.sweep`` with ``Solver.preset("paper", dt=dt, sweeps=sweeps)`` (None: the preset's).  ``relaxed=False``: the
     unrelaxed lattices (quick tests only; the paper relaxes its pile).
     """
     if engine not in ("cd", "ed"):
@@ -136,7 +136,7 @@ def crackmap(preset: str = "a", mu_wall=MU_WALL, eps=EPS, seeds: int = 8, engine
                        progress=progress, executor=executor, tc=tc)
     else:
         from ._types import Solver
-        res = sweep(scene, params_grid, states, Solver(dt=dt, sweeps=sweeps), t_end, seeds=seed_list,
+        res = sweep(scene, params_grid, states, Solver.preset("paper", **{k: v for k, v in (("dt", dt), ("sweeps", sweeps)) if v is not None}), t_end, seeds=seed_list,
                     observe=observe, every=every, progress=progress)
     rows = summarise(res, scene, t_end)
     stem = os.path.join(out, f"crackmap-{preset}-{engine}")
