@@ -118,7 +118,8 @@ def crackmap(preset: str = "a", mu_wall=MU_WALL, eps=EPS, seeds: int = 8, engine
     atomically (the npz is the ``SweepResult``).  Returns {"rows", "paths", "result"}.
 
     engine "ed": ``jaxgran.ed.sweep`` (a process pool, or ``executor``);
-    "cd": ``jaxgran.sweep`` with ``Solver.preset("paper", dt=dt, sweeps=sweeps)`` (None: the preset's).  ``relaxed=False``: the
+    "cd": ``jaxgran.sweep`` with ``Solver.preset("paper", dt=dt, sweeps=sweeps)`` (None:
+    the preset's).  ``relaxed=False``: the
     unrelaxed lattices (quick tests only; the paper relaxes its pile).
     """
     if engine not in ("cd", "ed"):
@@ -136,7 +137,8 @@ def crackmap(preset: str = "a", mu_wall=MU_WALL, eps=EPS, seeds: int = 8, engine
                        progress=progress, executor=executor, tc=tc)
     else:
         from ._types import Solver
-        res = sweep(scene, params_grid, states, Solver.preset("paper", **{k: v for k, v in (("dt", dt), ("sweeps", sweeps)) if v is not None}), t_end, seeds=seed_list,
+        solver = Solver.preset("paper", **{k: v for k, v in (("dt", dt), ("sweeps", sweeps)) if v is not None})
+        res = sweep(scene, params_grid, states, solver, t_end, seeds=seed_list,
                     observe=observe, every=every, progress=progress)
     rows = summarise(res, scene, t_end)
     stem = os.path.join(out, f"crackmap-{preset}-{engine}")
