@@ -13,11 +13,15 @@ from ._run import CD_RECORDABLE as RECORDABLE   # what jaxgran.simulate records 
 from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout, simulate, step
 from ._types import Params, Scene, Solver, State, Walls
 from ._validate import check
+from ._sensitivity import GradientReport, sensitivity
+from ._fit import fit
+from . import losses
 
 __all__ = [
     "collision", "Params", "Scene", "Solver", "State", "Walls",
     "step", "rollout", "simulate", "init_contacts", "friction_on", "check", "AccuracyWarning", "OVERLAP_WARN",
     "ContactCache", "ContactOverflowError", "RECORDABLE", "describe_overflow",
     "OVERFLOW_CELL", "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
+    "sensitivity", "GradientReport", "fit", "losses",
 ]
 __version__ = "0.1.0"
