@@ -5,20 +5,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxgran as jg
+import jaxgran.ed
 from jaxgran import losses
 from jaxgran import observables as ob
 from jaxgran.records import MissingRecordError
-from jaxgran.scenes import box_gas
+from jaxgran.scenes import falling_pile
+
+T_END = 0.02
 
 
 @pytest.fixture(scope="module")
 def run():
-    """A CD run of 20 dissipative spheres falling in a box (a small, quick program)."""
-    scene, params, state = box_gas(20, packing=0.3, v_rms=0.3, eps=0.8, mu=0.3, beta0=0.2, gravity=(0.0, -9.81))
-    _, rec = jg.simulate(scene, params, state, jg.Solver(dt=1e-4, sweeps=4, max_neighbors=12, max_per_cell=8, max_colors=16), 0.01, every=1e-3,
-                         record=("states", "impulse", "wall_impulse"))
-    assert rec["info"]["regrowths"] == 0
+    """The paper's pile, 120 spheres, falling for 20 ms in the event-driven engine (the run
+    tests/test_figures.py makes: no JAX program to compile, numba's is shared)."""
+    scene, params, state = falling_pile("b", n=120, bottom=False)
+    _, rec = jaxgran.ed.simulate(scene, params, state, T_END, every=1e-3, progress=False,
+                                 record=("states", "impacts", "impulse", "wall_impulse"))
     return scene, rec
 
 
@@ -39,7 +41,7 @@ def test_kinetic_and_pressure_profiles_match_the_observables_on_the_same_layers(
     edges, kin, count = ob.kinetic_profile(rec, 5e-3, dz=2e-3)
     got, n = losses.kinetic_profile(as_jax(rec), 5e-3, edges)
     np.testing.assert_array_equal(np.asarray(n), count)
-    assert count.sum() == 20 and (count == 0).sum() < len(count)
+    assert count.sum() == 120 and (count == 0).sum() < len(count)
     np.testing.assert_allclose(np.asarray(got)[count > 0], kin[count > 0], rtol=1e-5)
     assert np.all(np.asarray(got)[count == 0] == 0)                 # empty layers: 0, not NaN
     edges, pp = ob.pressure_profile(rec, 2e-3, window=5e-3, dz=1.5e-3, scene=scene)
@@ -51,19 +53,19 @@ def test_kinetic_and_pressure_profiles_match_the_observables_on_the_same_layers(
 def test_wall_impulse_and_the_loss_values(run):
     scene, rec = run
     jrec = as_jax(rec)
-    wi = losses.wall_impulse_sum(jrec, "bottom", 2e-3, 7e-3)
-    np.testing.assert_allclose(np.asarray(wi), rec["wall_impulse"][2:7, 2].sum(0), rtol=1e-6)
-    assert float(wi[1]) < 0                                        # the spheres push the floor down
-    p = float(losses.wall_impulse("bottom", 2e-3, 7e-3)(jrec))
+    wi = losses.wall_impulse_sum(jrec, "right", 2e-3, 7e-3)
+    np.testing.assert_allclose(np.asarray(wi), rec["wall_impulse"][2:7, 1].sum(0), rtol=1e-6)
+    assert float(wi[1]) < 0 < float(wi[0])              # the falling spheres drag the right wall down, push it out
+    p = float(losses.wall_impulse("right", 2e-3, 7e-3)(jrec))
     assert p == pytest.approx(float(wi[1]))
-    assert float(losses.wall_impulse("bottom", 2e-3, 7e-3, target=p + 1e-6)(jrec)) == pytest.approx(1e-12, rel=1e-3)
+    assert float(losses.wall_impulse("right", 2e-3, 7e-3, target=p + 1e-6)(jrec)) == pytest.approx(1e-12, rel=1e-3)
     z = ob.centre_of_mass(rec, scene)["z"]
     h = losses.com_height(scene, [3e-3, 6e-3])
     assert h.record == ("states",) and h.units == "m"
     assert float(h(jrec)) == pytest.approx((z[3] + z[6]) / 2, rel=1e-6)
     e = losses.com_height(scene, [3e-3, 6e-3], target=[z[3] + 1e-4, z[6] - 2e-4])
     assert float(e(jrec)) == pytest.approx((1e-8 + 4e-8) / 2, rel=1e-3)
-    both = e + 2.0 * losses.wall_impulse("bottom", 2e-3, 7e-3)
+    both = e + 2.0 * losses.wall_impulse("right", 2e-3, 7e-3)
     assert both.record == ("states", "wall_impulse")
     assert float(both(jrec)) == pytest.approx(float(e(jrec)) + 2 * p, rel=1e-6)
     edges, kin, _ = ob.kinetic_profile(rec, 5e-3, dz=2e-3)
