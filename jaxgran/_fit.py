@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -73,7 +75,8 @@ def fit(loss, scene, init_params: Params, state, solver, t_end: float, *, wrt=("
     Each step runs ``jaxgran.sensitivity`` (one compiled program for the whole fit) and
     one ``optimizer`` update (an ``optax.GradientTransformation``; default
     ``optax.adam(0.05)``) of the unconstrained coordinates u, p = transform(u) (module
-    docstring).  ``bounds``: {name: (lo, hi)} inside the physical range (None: the
+    docstring), with the loss divided by its value at the start (losses in SI units are
+    tiny -- 1e-10 m^2 -- and adam's eps would swamp their gradients).  ``bounds``: {name: (lo, hi)} inside the physical range (None: the
     range's own bound); every iterate lies inside, so ``Params`` always constructs.
     ``ensemble``/``state`` as for ``sensitivity`` (a list of states averages the loss).
     ``callback(k, params, value)`` is called after each evaluation.
@@ -93,25 +96,27 @@ def fit(loss, scene, init_params: Params, state, solver, t_end: float, *, wrt=("
     if not isinstance(optimizer, optax.GradientTransformation):
         raise TypeError(f"optimizer must be an optax.GradientTransformation, got {optimizer!r}")
 
-    import jax.numpy as jnp
-
     dtype = jnp.asarray(prob.state.x).dtype
     u = {k: jnp.asarray(tf[k].to_u(float(prob.theta[k])), dtype) for k in prob.wrt}
     opt_state = optimizer.init(u)
     p_of = lambda uu: {k: tf[k].to_p(float(uu[k])) for k in prob.wrt}
     history = {"loss": []} | {k: [] for k in prob.wrt}
     p = p_of(u)
+    scale = None
     for k in range(int(steps)):
         for name in prob.wrt:
             history[name].append(p[name])
         val, g, _ = prob.evaluate({name: jnp.asarray(p[name], dtype) for name in prob.wrt})
         history["loss"].append(float(val))
+        if scale is None:   # the optimizer sees loss / loss(start): adam's eps and a learning rate are unit-free
+            scale = 1.0 / abs(float(val)) if float(val) != 0 and math.isfinite(float(val)) else 1.0
         current = init_params.replace(**p)   # Params checks the ranges: an iterate out of bounds raises
         if callback is not None:
             callback(k, current, float(val))
-        gu = {name: jnp.asarray(float(g[name]) * tf[name].dp_du(float(u[name])), dtype) for name in prob.wrt}
-        updates, opt_state = optimizer.update(gu, opt_state, u)
-        u = optax.apply_updates(u, updates)
+        gu = {name: jnp.asarray(scale * float(g[name]) * tf[name].dp_du(float(u[name])), dtype) for name in prob.wrt}
+        with jax.numpy_dtype_promotion("standard"):     # optax's own arithmetic mixes int and float
+            updates, opt_state = optimizer.update(gu, opt_state, u)
+            u = optax.apply_updates(u, updates)
         p = p_of(u)
     for name in prob.wrt:
         history[name].append(p[name])

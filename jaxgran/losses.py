@@ -28,7 +28,7 @@ from ._walls import WALL_NAMES
 from .records import MissingRecordError, frame_index, time_index
 
 __all__ = ["Loss", "centre_of_mass", "kinetic_profile", "pressure_profile", "wall_impulse_sum",
-           "com_height", "com_position", "com_velocity", "wall_impulse", "kinetic_profile_error",
+           "com_height", "com_position", "com_velocity", "trajectory", "wall_impulse", "kinetic_profile_error",
            "pressure_profile_error"]
 
 _COMPONENTS = {"x": 0, "y": 1, "z": 1}
@@ -210,6 +210,23 @@ def com_velocity(scene, times, target=None, component: str = "z") -> Loss:
         vals = c[jnp.asarray([frame_index(records, t) for t in ts])]
         return jnp.mean(vals) if tg is None else _squared_error(vals, tg)
     return Loss(fn, ("states",), "m/s" if tg is None else "m^2/s^2", f"com_{key}")
+
+
+def trajectory(times, target) -> Loss:
+    """Mean squared distance of every sphere's centre from ``target`` (T, N, 2) m at the
+    output ``times`` (T,) s, m^2: the loss to fit a run to a recorded one of the same
+    spheres (for example ``target = records["x"][frames]`` of an experiment).  Needs "states"."""
+    ts = _times(times)
+    tg = np.asarray(target, float)
+    if tg.ndim != 3 or tg.shape[0] != ts.size or tg.shape[2] != 2:
+        raise ValueError(f"target must have shape (T, N, 2) with T = {ts.size} times, got {tg.shape}")
+
+    def fn(records):
+        x = _get(records, "x")[jnp.asarray([frame_index(records, t) for t in ts])]
+        if x.shape != tg.shape:
+            raise ValueError(f"target has shape {tg.shape} but the run has {x.shape}")
+        return jnp.mean(jnp.sum((x - jnp.asarray(tg, x.dtype)) ** 2, axis=-1))
+    return Loss(fn, ("states",), "m^2", "trajectory")
 
 
 def wall_impulse(wall: str, t0: float, t1: float, target=None, component: str = "z") -> Loss:
