@@ -95,11 +95,20 @@ def _records(plan: _Plan, scene, params, state):
         f = remat(interval)
         return jax.lax.scan(lambda s, _: f(p, s), st, None, length=plan.c)
 
-    g = remat(chunk)
-    _, (rec, worst) = jax.lax.scan(lambda s, _: g(params, s), state, None, length=plan.outer)
-    flat = lambda a: a.reshape((plan.outer * plan.c,) + a.shape[2:])
-    rec = {k: flat(a) for k, a in rec.items()}
-    worst = _reduce_worst(worst)
+    # levels of length 1 are left out: each level is one more copy of the step to compile
+    if plan.c * plan.outer == 1:
+        _, (rec, worst) = interval(params, state)
+        rec = {k: a[None] for k, a in rec.items()}
+    elif plan.outer == 1 or plan.c == 1:
+        f = remat(interval)
+        _, (rec, worst) = jax.lax.scan(lambda s, _: f(params, s), state, None, length=plan.c * plan.outer)
+        worst = _reduce_worst(worst)
+    else:
+        g = remat(chunk)
+        _, (rec, worst) = jax.lax.scan(lambda s, _: g(params, s), state, None, length=plan.outer)
+        flat = lambda a: a.reshape((plan.outer * plan.c,) + a.shape[2:])
+        rec = {k: flat(a) for k, a in rec.items()}
+        worst = _reduce_worst(worst)
     edges = np.asarray(plan.edges, np.float64)
     out = {"t_bins": edges}
     if "states" in plan.record:

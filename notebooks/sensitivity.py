@@ -25,9 +25,10 @@
 # 3. `jaxgran.fit`: recover mu_w = 0.8, eps = 0.9 from a run made with them, starting at
 #    mu_w = 0.3, eps = 0.97 (optax's adam; the parameters stay in range by a transform).
 #
-# **Wall time**, full mode (120 spheres, 3 seeds, horizons up to 12 ms, a fit of 15 steps):
-# about 15 min estimated on the shared two-core development machine under load (from the
-# timings of `benchmarks/sensitivity_horizon.py`; not run end to end in full mode).
+# **Wall time**, full mode (120 spheres, 3 seeds, horizons up to 12 ms; a two-sphere fit of
+# 60 steps): about 15 min estimated on the shared two-core development machine under load,
+# from the timings of `benchmarks/sensitivity_horizon.py` and `tests/test_fit.py` (not run
+# end to end in full mode).
 # `JAXGRAN_SMOKE=1` makes it tiny (40 spheres, 1 ms), which is how the test suite runs it;
 # nearly all of that time is compiling.  Figures show inline in a notebook; as a script
 # they are written to `$JAXGRAN_OUT` (default: a new temporary directory).
@@ -41,7 +42,7 @@ import numpy as np
 import optax
 
 import jaxgran
-from jaxgran import losses, observables, plotting, scenes
+from jaxgran import losses, plotting, scenes
 
 SMOKE = os.environ.get("JAXGRAN_SMOKE", "") not in ("", "0")
 OUT = os.environ.get("JAXGRAN_OUT") or tempfile.mkdtemp(prefix="jaxgran-sensitivity-")
@@ -101,21 +102,29 @@ plotting.show(ax, "sensitivity_horizon", OUT)
 # %% [markdown]
 # ## 3. Fitting (mu_w, eps) with optax
 #
-# The "experiment" is a CD run with mu_w = 0.8 and eps = 0.9; the loss is the squared
-# distance of the centre of mass's height from the experiment's at every millisecond
-# (m^2).  `fit` keeps 0 <= eps <= 1 and mu_w >= 0 on every iterate (a sigmoid and a
-# softplus), and returns the last iterate and the history.
+# On the pile a fit of one realisation follows the scatter of its gradients (section 2;
+# docs/sensitivity.md measures it), so the fit here is on a scene whose gradients are
+# clean: a sphere launched sliding along a rough floor (mu_w brakes it) into a resting one
+# (eps sets how much momentum passes on).  The "experiment" is a CD run with mu_w = 0.8 and
+# eps = 0.9; the loss is the mean squared distance of both centres from the experiment's
+# at every millisecond (m^2).  `fit` keeps 0 <= eps <= 1 and mu_w >= 0 on every iterate
+# (a sigmoid and a softplus) and returns the last iterate and the history.
 
 # %%
-T_FIT = 0.001 if SMOKE else 0.012
-STEPS = 2 if SMOKE else 15
-truth = params.replace(mu_wall=0.8, eps=0.9)
-_, experiment = jaxgran.simulate(scene, truth, state, solver, T_FIT, every=5e-4 if SMOKE else 1e-3, progress=False)
-z_exp = observables.centre_of_mass(experiment, scene)["z"]
-fit_loss = losses.com_height(scene, experiment["t"][1:], z_exp[1:])
-fitted, history = jaxgran.fit(fit_loss, scene, params.replace(mu_wall=0.3, eps=0.97), state, solver, T_FIT,
-                              wrt=("mu_wall", "eps"), every=5e-4 if SMOKE else 1e-3,
-                              optimizer=optax.adam(0.1), steps=STEPS)
+import jax.numpy as jnp
+
+R = 5e-4
+pair = jaxgran.Scene(radius=jnp.full(2, R), mass=jnp.full(2, 1e-6), walls=jaxgran.Walls(bottom=0.0))
+pair_state = jaxgran.State(jnp.asarray(np.array([[0.0, R], [3e-3, R]])),
+                           jnp.asarray(np.array([[0.3, 0.0], [0.0, 0.0]])), jnp.zeros(2))
+T_FIT = 0.002 if SMOKE else 0.03
+STEPS = 2 if SMOKE else 60
+truth = jaxgran.Params(eps=0.9, mu=0.5, beta0=0.2, eps_wall=0.9, mu_wall=0.8, beta0_wall=0.2)
+fit_solver = jaxgran.Solver(dt=1e-5, sweeps=4)
+_, experiment = jaxgran.simulate(pair, truth, pair_state, fit_solver, T_FIT, every=1e-3, progress=False)
+fit_loss = losses.trajectory(experiment["t"][1:], experiment["x"][1:])
+fitted, history = jaxgran.fit(fit_loss, pair, truth.replace(mu_wall=0.3, eps=0.97), pair_state, fit_solver, T_FIT,
+                              wrt=("mu_wall", "eps"), every=1e-3, optimizer=optax.adam(0.1), steps=STEPS)
 print(f"fitted mu_wall = {fitted.mu_wall:.4f} (truth 0.8), eps = {fitted.eps:.4f} (truth 0.9)")
 
 axes = plotting.new_axes(figsize=(10, 3.5), ncols=2)

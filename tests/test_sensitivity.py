@@ -155,16 +155,17 @@ def test_sphere_on_an_incline_slides_or_rolls_as_the_closed_form(mu):
     assert g["mu_wall"] == pytest.approx(want, rel=0.03, abs=1e-3 * 0.5 * G * t_end ** 2)
 
 
-def small_pile(seed=0, n=12):
-    """12 spheres in a channel 4.2 d wide, falling with the bottom gone, rough walls."""
+def small_pile(seed=0):
+    """11 spheres in rows of 4, 3, 4 (a loose triangular packing) in a channel 4.2 d wide,
+    falling with the bottom gone, with random velocities of 0.1 m/s: they meet the walls."""
     rng = np.random.default_rng(seed)
-    d = 2 * R
-    x = np.array([[0.6 * d + 1.0 * d * (k % 4) + 0.5 * d * ((k // 4) % 2) * 0.6, 0.6 * d + 0.95 * d * (k // 4)]
-                  for k in range(n)])
-    x += rng.uniform(-0.03, 0.03, x.shape) * d
+    d, a = 2 * R, 1.03 * 2 * R
+    x = np.array([[0.55 * d + (k + 0.5 * (row % 2)) * a, 0.6 * d + 0.9 * d * row]
+                  for row, width in enumerate((4, 3, 4)) for k in range(width)])
+    n = len(x)
     scene = jg.Scene(radius=jnp.full(n, R), mass=jnp.full(n, 1e-6), walls=jg.Walls(left=0.0, right=4.2 * d),
                      gravity=(0.0, -G))
-    v = rng.normal(0, 0.05, (n, 2))
+    v = rng.normal(0, 0.1, (n, 2))
     return scene, jg.State(jnp.asarray(x), jnp.asarray(v), jnp.zeros(n))
 
 
