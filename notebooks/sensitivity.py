@@ -29,8 +29,9 @@
 # 60 steps): about 15 min estimated on the shared two-core development machine under load,
 # from the timings of `benchmarks/sensitivity_horizon.py` and `tests/test_fit.py` (not run
 # end to end in full mode).
-# `JAXGRAN_SMOKE=1` makes it tiny (40 spheres, 1 ms), which is how the test suite runs it;
-# nearly all of that time is compiling.  Figures show inline in a notebook; as a script
+# `JAXGRAN_SMOKE=1` makes it tiny (40 spheres, 1 ms; no finite-difference check and no
+# vmapped ensemble, each a program more to compile), which is how the test suite runs it:
+# about a minute, nearly all of it compiling.  Figures show inline in a notebook; as a script
 # they are written to `$JAXGRAN_OUT` (default: a new temporary directory).
 
 # %%
@@ -66,8 +67,9 @@ height = losses.com_height(scene, T)
 value, grads = jaxgran.sensitivity(height, scene, params, state, solver, T, wrt=("mu_wall", "eps"))
 print(f"z_com({T * 1e3:g} ms) = {value * 1e3:.4f} mm; d/d mu_wall = {grads['mu_wall']:.3e} m, "
       f"d/d eps = {grads['eps']:.3e} m")
-report = jaxgran.sensitivity.check(height, scene, params, state, solver, T, wrt=("mu_wall", "eps"), h=1e-2)
-print(report)
+if not SMOKE:   # smoke mode (the test suite) skips what compiles more programs: the check, the ensemble
+    report = jaxgran.sensitivity.check(height, scene, params, state, solver, T, wrt=("mu_wall", "eps"), h=1e-2)
+    print(report)
 
 # %% [markdown]
 # ## 2. Ensembles and the horizon
@@ -84,13 +86,15 @@ rows = []
 for t_h in horizons:
     loss_h = height if t_h == T else losses.com_height(scene, t_h)
     # the same wrt as above: at T the single-member program is reused, not recompiled
-    mean_value, mean_grads = jaxgran.sensitivity(loss_h, scene, params, members, solver, t_h,
-                                                 wrt=("mu_wall", "eps"), ensemble=SEEDS)
     singles = [jaxgran.sensitivity(loss_h, scene, params, m, solver, t_h, wrt=("mu_wall", "eps"))[1]["mu_wall"]
                for m in members]
-    rows.append((t_h, mean_grads["mu_wall"], np.std(singles)))
-    print(f"T = {t_h * 1e3:g} ms: ensemble d z/d mu_wall = {mean_grads['mu_wall']:.3e} m, "
-          f"spread over seeds {np.std(singles):.2e} m")
+    mean = np.mean(singles)
+    if not SMOKE:   # one vmapped run of all members: the same mean
+        _, mean_grads = jaxgran.sensitivity(loss_h, scene, params, members, solver, t_h, wrt=("mu_wall", "eps"),
+                                            ensemble=SEEDS)
+        mean = mean_grads["mu_wall"]
+    rows.append((t_h, mean, np.std(singles)))
+    print(f"T = {t_h * 1e3:g} ms: ensemble d z/d mu_wall = {mean:.3e} m, spread over seeds {np.std(singles):.2e} m")
 
 ax = plotting.new_axes(figsize=(5, 3.5))
 t_ms = [r[0] * 1e3 for r in rows]
