@@ -14,6 +14,9 @@ from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout
 from ._types import Params, Scene, Solver, State, Walls
 from ._validate import check
 from .sweeps import SweepResult, grid, sweep
+from ._sensitivity import GradientReport, sensitivity
+from ._fit import fit
+from . import losses
 
 __all__ = [
     "collision", "Params", "Scene", "Solver", "State", "Walls",
@@ -21,5 +24,6 @@ __all__ = [
     "step", "rollout", "simulate", "init_contacts", "friction_on", "check", "AccuracyWarning", "OVERLAP_WARN",
     "ContactCache", "ContactOverflowError", "RECORDABLE", "Overflow", "describe_overflow",
     "OVERFLOW_CELL", "OVERFLOW_NEIGHBORS", "OVERFLOW_COLORS", "OVERFLOW_SKIN", "OVERFLOW_DOMAIN",
+    "sensitivity", "GradientReport", "fit", "losses",
 ]
 __version__ = "0.1.0"
