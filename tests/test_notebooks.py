@@ -45,7 +45,13 @@ def test_notebook_states_its_full_mode_wall_time(path):
     assert "**Wall time**" in path.read_text()
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+# smoke runs that compile reverse-mode programs (a minute or more on two cores) run in the
+# slow job, which CI runs too; their .ipynb consistency stays in the default job
+HEAVY = {"sensitivity"}
+SMOKE = [pytest.param(p, marks=pytest.mark.slow) if p.stem in HEAVY else p for p in NOTEBOOKS]
+
+
+@pytest.mark.parametrize("path", SMOKE, ids=lambda p: p.name)
 def test_notebook_runs_in_smoke_mode(path, tmp_path):
     env = {**os.environ, "JAXGRAN_SMOKE": "1", "JAXGRAN_OUT": str(tmp_path), "MPLBACKEND": "Agg"}
     r = subprocess.run([sys.executable, str(path)], cwd=tmp_path, env=env, capture_output=True, text=True,
