@@ -171,10 +171,13 @@ def settled(args):
     import subprocess
     cmd = [sys.executable, os.path.join(os.path.dirname(__file__), "bench_step.py")] + (["--quick"] if args.quick else [])
     out = subprocess.run(cmd, capture_output=True, text=True)
+    case = "settled pile"
     for ln in out.stdout.splitlines():
+        if ln.startswith("== "):
+            case = ln[3:].split(":")[0]           # bench_step.py measures more than one pile
         if "JAX/numba" in ln:
             ratio = ln.split("JAX/numba =")[1].split()[0]
-            row("settled pile: JAX sweep / sequential numba GS (contact updates per second)", ratio,
+            row(f"{case}: JAX sweep / sequential numba GS (contact updates per second)", ratio,
                 "bench_step.py; goal of issue 2: >= 0.5")
     if out.returncode:
         print(out.stderr[-2000:])

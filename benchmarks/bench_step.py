@@ -66,14 +66,14 @@ def contact_list(pairs, walls, warm, params):
         f = lambda a: np.asarray(a)[k, i]
         rows.append(dict(a=i, b=f(c.partner) if is_pair else np.full_like(i, -1),
                          nx=np.asarray(c.n)[k, i, 0], ny=np.asarray(c.n)[k, i, 1], ra=f(c.r), rb=f(c.r_other),
-                         wn=f(c.wn), wt=f(c.wt), tn=f(c.target_n), tt=f(c.target_t),
+                         inv_mn=f(c.inv_mn), inv_mt=f(c.inv_mt), tn=f(c.target_n), tt=f(c.target_t),
                          mu=np.full(len(i), float(mu)), pn=f(pn), pt=f(pt), slot=(k, i)))
     out = {key: np.concatenate([r[key] for r in rows]) for key in rows[0] if key != "slot"}
     return out, [r["slot"] for r in rows]
 
 
 @numba.njit(cache=True)
-def numba_gs(sweeps, a, b, nx, ny, ra, rb, wn, wt, tn, tt, mu, pn, pt, vx, vy, om, inv_m, inv_i):
+def numba_gs(sweeps, a, b, nx, ny, ra, rb, inv_mn, inv_mt, tn, tt, mu, pn, pt, vx, vy, om, inv_m, inv_i):
     """Sequential projected Gauss-Seidel, one contact at a time (in place)."""
     zero = np.zeros(1, pn.dtype)[0]  # typed 0: no float64 promotion in float32 runs
     for _ in range(sweeps):
@@ -86,9 +86,9 @@ def numba_gs(sweeps, a, b, nx, ny, ra, rb, wn, wt, tn, tt, mu, pn, pt, vx, vy, o
                 dvx, dvy, spin = vx[i], vy[i], ra[k] * om[i]
             un = dvx * nx[k] + dvy * ny[k]
             ut = dvx * tx + dvy * ty - spin
-            pn_new = max(zero, pn[k] + (tn[k] - un) / wn[k])
+            pn_new = max(zero, pn[k] + (tn[k] - un) / inv_mn[k])
             bound = mu[k] * pn_new
-            pt_new = min(max(pt[k] + (tt[k] - ut) / wt[k], -bound), bound)
+            pt_new = min(max(pt[k] + (tt[k] - ut) / inv_mt[k], -bound), bound)
             dpn, dpt = pn_new - pn[k], pt_new - pt[k]
             px, py = dpn * nx[k] + dpt * tx, dpn * ny[k] + dpt * ty
             vx[i] += px * inv_m[i]
@@ -104,7 +104,7 @@ def numba_gs(sweeps, a, b, nx, ny, ra, rb, wn, wt, tn, tt, mu, pn, pt, vx, vy, o
 def run_numba(cl, v0, w0, inv_m, inv_i, sweeps):
     pn, pt = cl["pn"].copy(), cl["pt"].copy()
     vx, vy, om = v0[:, 0].copy(), v0[:, 1].copy(), w0.copy()
-    numba_gs(sweeps, cl["a"], cl["b"], cl["nx"], cl["ny"], cl["ra"], cl["rb"], cl["wn"], cl["wt"],
+    numba_gs(sweeps, cl["a"], cl["b"], cl["nx"], cl["ny"], cl["ra"], cl["rb"], cl["inv_mn"], cl["inv_mt"],
              cl["tn"], cl["tt"], cl["mu"], pn, pt, vx, vy, om, inv_m, inv_i)
     return pn, pt
 
