@@ -37,6 +37,6 @@ def warn_if_inaccurate(info: dict, radius, dt: float, stacklevel: int = 3) -> No
     if why:
         warnings.warn(
             f"dt = {dt:g} s: " + ". ".join(why) + ". docs/stability.md lists the settings the hard cases need, "
-            "benchmarks/bench_accuracy.py what accuracy costs; silence with "
+            "`jaxgran accuracy` (docs/accuracy.md) what accuracy costs; silence with "
             "warnings.simplefilter('ignore', jaxgran.AccuracyWarning).",
             AccuracyWarning, stacklevel=stacklevel)

@@ -64,9 +64,8 @@ def _add_demo(sub):
             "dynamics. Writes DIR/demo.png (snapshots coloured by impacts per ms, and the "
             "centre-of-mass height vs time) and DIR/demo.npz (final state and records, see "
             "jaxgran.io.load_run), and prints their paths and a one-line summary. "
-            f"The default run (1562 spheres, t-end {DEMO_T_END} s, {round(DEMO_T_END / _PAPER['dt'])} steps) "
-            "took 1.5 to 4 minutes on 2 CPU cores at dt 1e-5 s (5000 steps; 51 s of CPU time), depending on "
-            "their load; the paper's Fig. 1b goes to --t-end 0.068."),
+            f"The default run: 1562 spheres, t-end {DEMO_T_END} s, {round(DEMO_T_END / _PAPER['dt'])} steps of "
+            "the 'paper' Solver preset (README: its time); the paper's Fig. 1b goes to --t-end 0.068."),
         formatter_class=_Help)
     p.add_argument("--out", metavar="DIR", default="jaxgran-out",
                    help="output directory (created if missing)")
