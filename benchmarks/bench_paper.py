@@ -106,7 +106,7 @@ def batch(args):
         t_vmap, xs = timed(vrun, batch_params, states)
         same = max(float(jnp.max(jnp.abs(xs[i] - singles[i]))) for i in range(b))
         row(f"vmap B={b}, {n_steps} steps", f"{t_loop / t_vmap:.2f}x the loop's throughput",
-            f"loop {t_loop:.2f} s, vmap {t_vmap:.2f} s; members vs single runs: max |dx| = {same:.1e} m")
+            f"loop {t_loop:.2f} s, vmap {t_vmap:.2f} s; members vs single runs: max abs(dx) = {same:.1e} m")
 
 
 def grad(args):
@@ -174,7 +174,7 @@ def settled(args):
     case = "settled pile"
     for ln in out.stdout.splitlines():
         if ln.startswith("== "):
-            case = ln[3:].split(":")[0]           # bench_step.py measures more than one pile
+            case = ln[3:].split(":")[0].split(" (")[0]   # bench_step.py measures more than one pile
         if "JAX/numba" in ln:
             ratio = ln.split("JAX/numba =")[1].split()[0]
             row(f"{case}: JAX sweep / sequential numba GS (contact updates per second)", ratio,
