@@ -29,14 +29,14 @@ import numpy as np
 import jaxgran as jg  # noqa: E402 (after the path set-up above)
 from jaxgran import _solver
 from jaxgran._contacts import build, needs_rebuild
-from jaxgran._stepping import _apply, _step
+from jaxgran._step import _apply, advance as _step
 
 from harness import best_times, compiled, setup
 from problems import paper_scene
 
 
 def prepare(scene, params, state, solver):
-    """The solver's input at the start of one step, as ``jaxgran._stepping._step`` makes it:
+    """The solver's input at the start of one step, as ``jaxgran._step.advance`` makes it:
     (v0, w0, pairs, walls, warm) with the warm start applied to v0, w0 (eager)."""
     x, v, omega, cache = state.x, state.v, state.omega, state.contacts
     if needs_rebuild(cache, x):                             # concrete: called outside jit

@@ -10,7 +10,9 @@ from ._contacts import (ContactCache, OVERFLOW_CELL, OVERFLOW_COLORS, OVERFLOW_D
 from ._accuracy import OVERLAP_WARN, AccuracyWarning
 from ._law import collision
 from ._run import CD_RECORDABLE as RECORDABLE   # what jaxgran.simulate records (= jaxgran.ed.RECORDS)
-from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout, simulate, step
+from ._rollout import rollout
+from ._simulate import ContactOverflowError, simulate
+from ._step import friction_on, init_contacts, step
 from ._types import Params, Scene, Solver, State, Walls
 from ._validate import check
 from .sweeps import SweepResult, grid, sweep

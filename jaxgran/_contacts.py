@@ -80,7 +80,7 @@ class ContactCache:
     x_ref:    (N, 2) positions at the last build.
     overflow: int32 bit mask of the last build (``OVERFLOW_*``).
     x_lo:     (N, 2) the low-order part of the positions, x = state.x + x_lo,
-              kept in single precision only (zeros in double; see ``_stepping``).
+              kept in single precision only (zeros in double; see ``_step``).
     """
 
     partner: Any

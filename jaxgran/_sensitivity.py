@@ -23,7 +23,9 @@ import numpy as np
 from . import _run
 from ._contacts import (OVERFLOW_CELL, OVERFLOW_COLORS, OVERFLOW_DOMAIN, OVERFLOW_NEIGHBORS, OVERFLOW_SKIN,
                         ContactCache, describe_overflow)
-from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout
+from ._rollout import rollout
+from ._simulate import ContactOverflowError
+from ._step import friction_on, init_contacts
 from ._types import Params, Scene, Solver, State
 from ._validate import PARAM_RANGES, check
 

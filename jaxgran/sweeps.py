@@ -26,7 +26,9 @@ import numpy as np
 from . import _progress, _run
 from ._accuracy import warn_if_inaccurate
 from ._contacts import allocate, describe_overflow
-from ._stepping import ContactOverflowError, friction_on, init_contacts, rollout
+from ._rollout import rollout
+from ._simulate import ContactOverflowError
+from ._step import friction_on, init_contacts
 from ._types import Params, Scene, Solver, State
 from ._validate import check_t_end, prepare
 from .cracks import first_crack

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran._stepping import _rollout_jit
+from jaxgran._rollout import rollout_jit as _rollout_jit
 
 R, M, G = 5e-4, 1e-3, 9.81
 
@@ -214,15 +214,15 @@ def test_jit_of_step_runs_and_reports_info():
 
 
 def test_simulate_compiles_friction_out_for_a_frictionless_scene(monkeypatch):
-    import jaxgran._stepping as stepping
+    import jaxgran._simulate as simulate_module
     seen = []
-    real = stepping._rollout_jit
+    real = simulate_module.rollout_jit
 
     def spy(scene, params, state, solver, *args, **kw):
         seen.append(solver.friction)
         return real(scene, params, state, solver, *args, **kw)
 
-    monkeypatch.setattr(stepping, "_rollout_jit", spy)
+    monkeypatch.setattr(simulate_module, "rollout_jit", spy)
     scene, state = channel()
     solver = jg.Solver(dt=1e-4, sweeps=2)
     jg.simulate(scene, jg.Params(eps=0.9, mu=0.3, beta0=0.2), state, solver, 1e-3)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran import _stepping
+from jaxgran import _simulate
 from cases import CASES, assert_case, run
 
 
@@ -32,8 +32,8 @@ def test_fine_dt_of_1e_7_falls_without_overlap(precision):
 
 def test_sub_steps_keep_three_steps_of_the_fastest_particle_within_one_radius():
     # 100 m/s at dt = 1e-5 s flies 3 mm in three steps: six sub-steps bring it to 0.5 mm
-    assert _stepping._substeps(np.array([[0.0, -100.0], [0.1, 0.0]]), np.full(2, 5e-4), 1e-5) == 6
-    assert _stepping._substeps(np.array([[0.0, -1.0]]), np.full(1, 5e-4), 1e-5) == 1   # the falling pile
+    assert _simulate._substeps(np.array([[0.0, -100.0], [0.1, 0.0]]), np.full(2, 5e-4), 1e-5) == 6
+    assert _simulate._substeps(np.array([[0.0, -1.0]]), np.full(1, 5e-4), 1e-5) == 1   # the falling pile
 
 
 def test_a_fast_sphere_in_a_small_pile_runs_with_sub_steps_and_stays_in_the_box():
