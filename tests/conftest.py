@@ -45,6 +45,20 @@ def pytest_configure(config):
                           float(value) if name.endswith("SECS") else value)
 
 
+# The files that compile the most go first: pytest-xdist hands whole files (--dist
+# loadfile) to whichever worker is free, so a long file collected last would leave the
+# other workers idle at the end.  Roughly longest first; the rest keep pytest's order.
+HEAVY_FIRST = ("test_transforms.py", "test_dynamics.py", "test_contacts.py", "test_checkpoint.py",
+               "test_accelerate.py", "test_sweep.py", "test_sensitivity.py", "test_accuracy.py",
+               "test_memory.py", "test_violent.py", "test_jams.py", "test_geometry.py", "test_ed.py",
+               "test_cli.py", "test_cd_contacts.py", "test_ed_hard.py", "test_paper.py", "test_input_checks.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))     # stable: files keep their order
+
+
 @pytest.fixture
 def x64():
     jax.config.update("jax_enable_x64", True)

@@ -91,9 +91,9 @@ def test_resumed_run_reproduces_the_records_after_t1_bit_for_bit(precision, tmp_
 
 def test_a_crashed_run_resumes_from_its_mid_run_checkpoint_bit_for_bit(precision, tmp_dir, monkeypatch):
     (whole, rec), _, _ = _runs(precision, tmp_dir)
-    from jaxgran import _simulate
+    from jaxgran import _simulate as driver
 
-    calls, real = [0], _simulate.rollout_jit
+    calls, real = [0], driver.rollout_jit
 
     def crash_on_third_chunk(*a, **kw):
         calls[0] += 1
@@ -102,7 +102,7 @@ def test_a_crashed_run_resumes_from_its_mid_run_checkpoint_bit_for_bit(precision
         return real(*a, **kw)
 
     path = os.path.join(tmp_dir, f"mid-{precision}.npz")
-    monkeypatch.setattr(_simulate, "rollout_jit", crash_on_third_chunk)
+    monkeypatch.setattr(driver, "rollout_jit", crash_on_third_chunk)
     with pytest.raises(KeyboardInterrupt):
         _simulate(_scene()[2], N2, checkpoint=path, checkpoint_every=0.0)
     monkeypatch.undo()

@@ -45,10 +45,10 @@ def test_notebook_states_its_full_mode_wall_time(path):
     assert "**Wall time**" in path.read_text()
 
 
-# smoke runs that compile reverse-mode programs (a minute or more on two cores) run in the
-# slow job, which CI runs too; their .ipynb consistency stays in the default job
-HEAVY = {"sensitivity"}
-SMOKE = [pytest.param(p, marks=pytest.mark.slow) if p.stem in HEAVY else p for p in NOTEBOOKS]
+# each smoke run is a fresh process that compiles its own programs (15-80 s each on two
+# cores, cold): they run in the slow job, which CI runs too; the default job keeps each
+# .ipynb's consistency with its source and the first README example of both engines
+SMOKE = [pytest.param(p, marks=pytest.mark.slow) for p in NOTEBOOKS]
 
 
 @pytest.mark.parametrize("path", SMOKE, ids=lambda p: p.name)
