@@ -31,6 +31,7 @@ def _column_step(sweeps, accelerate):
     return np.asarray(st.v)
 
 
+@pytest.mark.slow   # twin: test_accelerated_sweeps_get_closer_to_the_solution_in_the_same_sweeps
 def test_accelerated_sweeps_converge_to_the_plain_solution(x64):
     plain, fast = _column_step(20000, False), _column_step(20000, True)
     assert np.max(np.abs(fast - plain)) < 1e-9 * G * 1e-5

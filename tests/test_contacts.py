@@ -5,6 +5,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxgran as jg
 from jaxgran._contacts import allocate, build
@@ -59,6 +60,7 @@ def test_too_small_buffers_raise_their_overflow_bits():
     assert bits & jg.OVERFLOW_CELL and bits & jg.OVERFLOW_NEIGHBORS and bits & jg.OVERFLOW_COLORS
 
 
+@pytest.mark.slow   # twin: test_too_small_buffers_raise_their_overflow_bits; the compile-once tests of test_transforms regrow too
 def test_simulate_regrows_overflowing_buffers_and_matches_a_roomy_run():
     x, r = packing(100)
     n = len(x)

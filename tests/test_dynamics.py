@@ -116,6 +116,7 @@ def test_elastic_frictionless_gas_in_a_closed_box_keeps_its_energy():
     np.testing.assert_allclose(e, e[0], rtol=0.01)
 
 
+@pytest.mark.slow   # twin: test_accelerate's test_accelerated_sweeps_stop_early_at_the_tolerance_near_the_solution
 def test_tolerance_stops_at_the_first_sweep_whose_largest_correction_is_below_it(x64):
     # a resting pile needs several sweeps to carry its weight: the tolerance run must
     # stop at the first sweep k whose max-norm correction is below tol, and be the

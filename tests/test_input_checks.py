@@ -126,6 +126,7 @@ def test_lists_and_integers_are_converted_to_the_float_dtype():
     np.testing.assert_array_equal(np.asarray(got.v), np.asarray(ref.v))
 
 
+@pytest.mark.slow   # twin: test_lists_and_integers_are_converted_to_the_float_dtype (float32, both engines' shared conversion)
 def test_ed_converts_lists_and_integers_to_float64():
     scene, params, state = good()
     ints = jg.State(x=np.asarray(state.x, float).tolist(), v=np.zeros((2, 2), int), omega=[0, 0], t=0)

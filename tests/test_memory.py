@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 # a fresh process: simulate n_steps of a 200-sphere pile on a floor recording n_rec states and
 # impulses, then print its peak resident memory (ru_maxrss, KiB on Linux)
 PROBE = """
@@ -37,6 +39,7 @@ def _peak_mib(n_steps, n_rec):
     return int(out.stdout.split()[-1]) / 1024
 
 
+@pytest.mark.slow   # no cheaper twin: flat memory needs a long run
 def test_twenty_times_the_steps_with_the_same_records_needs_no_more_memory():
     short = _peak_mib(1000, 10)
     long = _peak_mib(20000, 10)

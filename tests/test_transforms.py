@@ -122,6 +122,7 @@ def test_vmap_over_eight_parameter_pairs_matches_single_runs():
         np.testing.assert_allclose(np.asarray(xs[k]), np.asarray(one), rtol=0, atol=1e-7)
 
 
+@pytest.mark.slow   # twin: test_vmap_over_eight_parameter_pairs_matches_single_runs
 def test_vmap_over_states_with_a_shared_capacity():
     scene, state = channel()
     solver = jg.Solver(dt=1e-4, sweeps=3)
@@ -136,6 +137,7 @@ def test_vmap_over_states_with_a_shared_capacity():
         np.testing.assert_allclose(np.asarray(xs[k]), np.asarray(run(member)), rtol=0, atol=1e-6)
 
 
+@pytest.mark.slow   # twin: test_bouncing_ball_gradient_is_the_physical_sensitivity[eps] (closed form)
 def test_gradients_of_a_rollout_match_central_differences(x64):
     scene, state = channel()
     solver = jg.Solver(dt=1e-4, sweeps=10)
@@ -167,7 +169,8 @@ def ball_gap(T, h0, eps):
     return s * (T - t) - 0.5 * G * (T - t) ** 2
 
 
-@pytest.mark.parametrize("wrt", ["h0", "eps"])
+# h0 in the slow job; eps stays (the same program shape, the same closed form)
+@pytest.mark.parametrize("wrt", [pytest.param("h0", marks=pytest.mark.slow), "eps"])
 def test_bouncing_ball_gradient_is_the_physical_sensitivity(x64, wrt):
     h0, eps, dt, T = 0.01, 0.8, 1e-5, 0.12     # T: in the third flight, away from impacts
     scene = jg.Scene(radius=jnp.array([R]), mass=jnp.array([M]), walls=jg.Walls(bottom=0.0), gravity=(0.0, -G))

@@ -14,6 +14,7 @@ def test_exact_fit_row_between_walls_falls_freely_and_stays_straight(precision):
     assert_case(run(CASES["wedged_row"]))
 
 
+@pytest.mark.slow   # twin: test_cd_contacts' static column, floor impulse = weight x interval
 def test_column_on_frictionless_walls_puts_its_full_weight_on_the_floor(precision):
     # float32 needs the positions' low-order part (ContactCache.x_lo): without it the column ratchets
     # into 0.25 d of overlap and its floor carries 0.81 of the weight

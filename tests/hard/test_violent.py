@@ -8,6 +8,7 @@ from jaxgran import _simulate
 from cases import CASES, assert_case, run
 
 
+@pytest.mark.slow   # twin: test_a_fast_sphere_in_a_small_pile_runs_with_sub_steps_and_stays_in_the_box
 def test_projectile_at_100_m_s_with_dt_1e_6_stays_in_the_box(precision):
     assert_case(run(CASES["projectile_100_dt_1e-6"]))
 
