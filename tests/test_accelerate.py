@@ -37,6 +37,7 @@ def test_accelerated_sweeps_converge_to_the_plain_solution(x64):
     assert np.max(np.abs(fast - plain)) < 1e-9 * G * 1e-5
 
 
+@pytest.mark.slow   # twin: test_an_isolated_collision_is_unchanged_by_acceleration, test_accelerated_sweeps_stop_early_at_the_tolerance_near_the_solution
 def test_accelerated_sweeps_get_closer_to_the_solution_in_the_same_sweeps(x64):
     # measured at 300 sweeps: 3.9e-6 m/s accelerated, 8.1e-5 m/s plain
     ref = _column_step(20000, False)

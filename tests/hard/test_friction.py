@@ -1,8 +1,11 @@
 """Friction extremes on the small falling pile (200 spheres, no floor), float32 and float64."""
 
+import pytest
+
 from cases import CASES, assert_case, run
 
 
+@pytest.mark.slow   # twin: test_jams' column with wall friction between Janssen and full weight
 def test_wall_friction_of_10_brakes_the_pile_without_blowing_up(precision):
     assert_case(run(CASES["mu_wall_10"]))
 

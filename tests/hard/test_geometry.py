@@ -18,6 +18,7 @@ def squeezed(request):
     return case
 
 
+@pytest.mark.slow   # twin: test_coincident_centres_get_a_defined_normal_and_separate
 def test_ten_percent_overlaps_are_removed_with_a_small_kinetic_energy_gain(precision, squeezed):
     assert_case(run(squeezed("overlap_10pct")))
 

@@ -37,6 +37,7 @@ def test_sub_steps_keep_three_steps_of_the_fastest_particle_within_one_radius():
     assert _simulate._substeps(np.array([[0.0, -1.0]]), np.full(1, 5e-4), 1e-5) == 1   # the falling pile
 
 
+@pytest.mark.slow   # twin: test_contacts' particle outrunning the skin, sub-stepped by simulate
 def test_a_fast_sphere_in_a_small_pile_runs_with_sub_steps_and_stays_in_the_box():
     from jaxgran.scenes import box_gas
 
