@@ -192,6 +192,7 @@ def test_bouncing_ball_gradient_is_the_physical_sensitivity(x64, wrt):
     np.testing.assert_allclose(grad, exact, rtol=0.03)
 
 
+@pytest.mark.slow   # twin: test_coincident_centres_get_a_defined_normal_and_separate (forward), the bouncing-ball gradient
 def test_gradient_at_coincident_centres_is_finite():
     scene = jg.Scene(radius=jnp.array([R, R]), mass=jnp.array([M, M]), gravity=(0.0, 0.0))
     state = jg.State(jnp.zeros((2, 2)), jnp.array([[0.1, 0.0], [-0.1, 0.0]]), jnp.zeros(2))

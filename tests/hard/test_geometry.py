@@ -8,9 +8,10 @@ import jaxgran as jg
 from cases import CASES, CD, D, assert_case, pair_in_a_box, run
 
 
-# the squeezed pile's removal of overlaps is over early (below 0.02 d by 0.4 ms): the default job
-# runs its first 5 ms, the slow job all 20 ms (which took 456 s in one session under load 5-14)
-@pytest.fixture(params=[pytest.param(5e-3, id="5ms"), pytest.param(None, id="20ms", marks=pytest.mark.slow)])
+# the squeezed pile's removal of overlaps is over early (below 0.02 d by 0.4 ms): the slow job runs
+# its first 5 ms and all 20 ms; the default job's twin is the coincident centres' separation
+@pytest.fixture(params=[pytest.param(5e-3, id="5ms", marks=pytest.mark.slow),
+                        pytest.param(None, id="20ms", marks=pytest.mark.slow)])
 def squeezed(request):
     def case(name):
         c = CASES[name]
@@ -18,7 +19,6 @@ def squeezed(request):
     return case
 
 
-@pytest.mark.slow   # twin: test_coincident_centres_get_a_defined_normal_and_separate
 def test_ten_percent_overlaps_are_removed_with_a_small_kinetic_energy_gain(precision, squeezed):
     assert_case(run(squeezed("overlap_10pct")))
 

@@ -5,6 +5,7 @@ import pytest
 from cases import CASES, assert_case, run
 
 
+@pytest.mark.slow   # twin: test_column_with_wall_friction_puts_between_janssen_and_full_weight_on_the_floor
 def test_touching_lattice_filling_the_box_stays_at_rest(precision):
     assert_case(run(CASES["lattice_delta_0"]))
 
