@@ -182,15 +182,21 @@ def com_position(scene, times, target=None, component: str = "z") -> Loss:
     Without ``target``: the mean over ``times`` of the position's ``component`` ("z"
     vertical, "x" horizontal), m.  With ``target`` (a number or one per time, m): the
     mean squared difference, m^2.  Needs record "states"."""
+    return _com_loss(scene, times, target, component, "", ("m", "m^2"))
+
+
+def _com_loss(scene, times, target, component, prefix, units):
+    """The centre of mass's ``prefix + component`` ("z"/"x", "v_z"/"v_x") at the output
+    ``times``: their mean, or with ``target`` the mean squared difference; ``units`` of each."""
     ts, axis = _times(times), _component(component)
     tg = _target(target, ts.size, "times")
-    key = "z" if axis else "x"
+    key = prefix + ("z" if axis else "x")
 
     def fn(records):
         c = centre_of_mass(records, scene)[key]
         vals = c[jnp.asarray([frame_index(records, t) for t in ts])]
         return jnp.mean(vals) if tg is None else _squared_error(vals, tg)
-    return Loss(fn, ("states",), "m" if tg is None else "m^2", f"com_{key}")
+    return Loss(fn, ("states",), units[0] if tg is None else units[1], f"com_{key}")
 
 
 def com_height(scene, times, target=None) -> Loss:
@@ -201,15 +207,7 @@ def com_height(scene, times, target=None) -> Loss:
 def com_velocity(scene, times, target=None, component: str = "z") -> Loss:
     """Centre-of-mass velocity at the output ``times`` (s): the mean of its ``component``,
     m/s, or with ``target`` (m/s) the mean squared difference, m^2/s^2.  Needs "states"."""
-    ts, axis = _times(times), _component(component)
-    tg = _target(target, ts.size, "times")
-    key = "v_z" if axis else "v_x"
-
-    def fn(records):
-        c = centre_of_mass(records, scene)[key]
-        vals = c[jnp.asarray([frame_index(records, t) for t in ts])]
-        return jnp.mean(vals) if tg is None else _squared_error(vals, tg)
-    return Loss(fn, ("states",), "m/s" if tg is None else "m^2/s^2", f"com_{key}")
+    return _com_loss(scene, times, target, component, "v_", ("m/s", "m^2/s^2"))
 
 
 def trajectory(times, target) -> Loss:

@@ -9,7 +9,6 @@ against finite differences, ensembles, forward mode, coincident spheres) is slow
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -18,23 +17,13 @@ import jaxgran as jg
 from jaxgran import losses
 from jaxgran.scenes import bouncing_ball
 
+from closed_forms import ball_gap
+
 G, R, Q = 9.81, 5e-4, 0.4
 T = 0.035                        # the dropped sphere is in its second flight, far from both impacts
 H0, EPS, MU = 0.002, 0.8, 0.3
 V_SLIDE = 0.1                    # m/s: slides until t_r = V / (mu g (1 + 1/q)) = 9.7 ms, then rolls
 SOLVER = jg.Solver(dt=1e-5, sweeps=2)
-
-
-def ball_gap(t_end, h0, eps):
-    """Closed-form gap under a ball dropped from rest at h0 above the floor, at t_end."""
-    v, t = math.sqrt(2 * G * h0), math.sqrt(2 * h0 / G)
-    if t_end < t:
-        return h0 - 0.5 * G * t_end ** 2
-    s = eps * v
-    while t_end >= t + 2 * s / G:
-        t += 2 * s / G
-        s *= eps
-    return s * (t_end - t) - 0.5 * G * (t_end - t) ** 2
 
 
 WRT = ("mu_wall", "eps_wall")

@@ -8,6 +8,8 @@ import pytest
 import jaxgran as jg
 from jaxgran._rollout import rollout_jit as _rollout_jit
 
+from closed_forms import ball_gap
+
 R, M, G = 5e-4, 1e-3, 9.81
 
 
@@ -155,18 +157,6 @@ def test_gradients_of_a_rollout_match_central_differences(x64):
     dv = jnp.zeros_like(state.v).at[2, 0].set(1.0)
     fd = (f(*args[:3], state.v + 1e-6 * dv) - f(*args[:3], state.v - 1e-6 * dv)) / 2e-6
     np.testing.assert_allclose(float(grads[3][2, 0]), float(fd), rtol=0.03, atol=1e-9)
-
-
-def ball_gap(T, h0, eps):
-    """Closed-form height of a ball's bottom above the floor at time T."""
-    v, t = np.sqrt(2 * G * h0), np.sqrt(2 * h0 / G)
-    if T < t:
-        return h0 - 0.5 * G * T ** 2
-    s = eps * v
-    while T >= t + 2 * s / G:
-        t += 2 * s / G
-        s *= eps
-    return s * (T - t) - 0.5 * G * (T - t) ** 2
 
 
 # h0 in the slow job; eps stays (the same program shape, the same closed form)
