@@ -71,6 +71,16 @@ PILE_ERRORS = ("com", "kinetic", "pressure", "wall_impulse", "arch")
 COLUMNS = ("knob", "dt", "sweeps", "tol", "accelerate", "case", "error", "wall_s", "compile_s",
            "mean_sweeps", "max_overlap_d")
 
+REFERENCE_TC = 1e-8
+"""The ED reference's TC model duration, s.  The TC model (``ed.simulate``'s ``tc``) is a
+regularisation with an effect of its own: on the full 1562-sphere piles (seeds 0-2, 0.1 s)
+the centre of mass's fall moves from -39.4 mm at ED's default tc = 1e-5 s to -36.3 mm at
+1e-8 s in preset (a), and from -46.8 to -42.3 mm in preset (b), while ED's seed-to-seed
+spread at tc = 1e-5 s is 0.05 mm in (a).  At 1e-8 s the fall agrees with 1e-7 s and 3e-8 s
+within the seed spread, and with converged CD (dt 1e-5 s: -36.2 mm in (a), seed 0); so the
+chart measures CD against ED converged in tc, not against ED's regularisation
+(docs/accuracy.md)."""
+
 LMGC90_SECONDS = {1e-4: 30.0, 2e-5: 123.0}
 """LMGC90 on the paper's 0.1 s fall on the development machine (dt 2e-5: 116-130 s), quoted, not run."""
 
@@ -404,7 +414,7 @@ def pick(rows, below: float, case: str = "pile:score"):
 
 def run(out: str, *, quick: bool = False, preset: str = "b", knobs: dict | None = None, base: dict | None = None,
         cases=None, n: int | None = None, t_end: float | None = None, seeds=None, every: float = 1e-3,
-        tc: float = 1e-5, pile: bool = True, write_docs: str | None = None, log=print) -> list:
+        tc: float = REFERENCE_TC, pile: bool = True, write_docs: str | None = None, log=print) -> list:
     """Run the grid and write ``out/accuracy-<preset>.csv`` (``COLUMNS``, one row per point
     and case), ``out/accuracy-<preset>.png`` (the chart), ``out/accuracy-<preset>.md``
     (the table, ``write_table``) and ``out/accuracy-<preset>.json`` (the run's settings, the
@@ -415,7 +425,7 @@ def run(out: str, *, quick: bool = False, preset: str = "b", knobs: dict | None 
     paper's pile (1562 spheres) for 0.1 s, seeds 0-2.  ``knobs``/``base``/``cases``/``n``/
     ``t_end`` (s)/``seeds`` (an int: 0..k-1, or a sequence) override either.  ``pile=False``
     skips the pile (closed forms only).  ``every`` (s): the pile's recording interval;
-    ``tc`` (s): ED's TC model.  ``write_docs``: a Markdown file to splice the table into
+    ``tc`` (s): the ED reference's TC model (``REFERENCE_TC``).  ``write_docs``: a Markdown file to splice the table into
     (``splice``; the table of docs/accuracy.md is made so).
     """
     if preset not in scenes.PRESETS:
@@ -466,6 +476,47 @@ def run(out: str, *, quick: bool = False, preset: str = "b", knobs: dict | None 
     if write_docs:
         splice(write_docs, write_table(rows, meta), preset)
     return rows
+
+
+MERGE_MATCH = ("preset", "n", "t_end", "seeds", "every", "tc", "quick")
+"""The settings two runs must share to be merged (``merge``)."""
+
+
+def merge(out: str, preset: str, sources, *, write_docs: str | None = None, log=print) -> tuple:
+    """Join the outputs of several ``run``s of one preset and pile, each over some of the
+    knobs (``knobs=``; e.g. run side by side, one per core), into one CSV, chart and table in
+    ``out``, as one ``run`` over all of them would write.  The runs must share the settings
+    ``MERGE_MATCH``.  A point measured by more than one run (the base point sits on every
+    knob's curve) keeps the first run's figures, as one run reuses them; the ED row is the
+    first run's.  ``write_docs``: as for ``run``.  Returns the paths written."""
+    import json
+    rows, done, meta0, ed = [], {}, None, None
+    for src in sources:
+        stem = os.path.join(src, f"accuracy-{preset}")
+        with open(stem + ".json") as f:
+            meta = json.load(f)
+        meta["seeds"] = tuple(meta["seeds"])
+        if meta0 is None:
+            meta0 = meta
+        bad = [k for k in MERGE_MATCH if meta.get(k) != meta0.get(k)]
+        if bad:
+            raise ValueError(f"cannot merge {src!r}: its {', '.join(f'{k}={meta.get(k)!r}' for k in bad)} differ from "
+                             f"the first run's ({', '.join(f'{k}={meta0.get(k)!r}' for k in bad)})")
+        for r in read_csv(stem + ".csv"):
+            if r["knob"] == "ed":
+                ed = ed or r
+                continue
+            key = (_key(r), r["case"])
+            r = {**done[key], "knob": r["knob"]} if key in done else done.setdefault(key, r)
+            rows.append(r)
+    if meta0 is None:
+        raise ValueError("merge needs at least one source directory")
+    log(f"merged {len(sources)} runs of preset {preset}: {len(rows)} rows")
+    rows = ([ed] if ed else []) + rows
+    paths = _write(out, preset, rows, meta0)
+    if write_docs:
+        splice(write_docs, write_table(rows, meta0), preset)
+    return paths
 
 
 def _write(out, preset, rows, meta):

@@ -376,6 +376,15 @@ def _add_accuracy(sub):
     p.add_argument("--cases", metavar="LIST", default=None,
                    help="closed-form cases, comma-separated, of collision, ball, slide, incline, column, "
                         "energy, ball_grad, or 'none' (default: ball,slide with --quick, else all)")
+    p.add_argument("--knobs", metavar="LIST", default=None,
+                   help="only these knobs' curves, comma-separated, of dt, sweeps, tol, accelerate (default: all; "
+                        "with --quick: dt, sweeps)")
+    p.add_argument("--merge", metavar="DIR", nargs="+", default=None,
+                   help="run nothing: join the outputs of runs of this preset made with different --knobs "
+                        "(e.g. one per core) into --out, as one run over all of them would write")
+    p.add_argument("--tc", metavar="S", type=float, default=None,
+                   help="the ED reference's TC model duration, s (default 1e-8: ED converged in tc; "
+                        "ED's own default 1e-5 moves the pile's fall by more than its seed spread)")
     p.add_argument("--write-docs", metavar="FILE", default=None,
                    help="also splice the table into this Markdown file (as docs/accuracy.md is made)")
     p.add_argument("--quiet", action="store_true", help="print only the output paths")
@@ -384,18 +393,36 @@ def _add_accuracy(sub):
 
 
 def _run_accuracy(args, parser):
+    if args.tc is not None and not (math.isfinite(args.tc) and args.tc >= 0):
+        parser.error(f"--tc must be a number of seconds >= 0, got {args.tc}")
     if args.t_end is not None and _whole(args.t_end, 1e-3) is None:
         parser.error(f"--t-end {args.t_end} s must be a whole number of milliseconds")
     from . import accuracy
 
     log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
+    stem = os.path.join(args.out, f"accuracy-{args.preset}")
+    if args.merge:
+        try:
+            accuracy.merge(args.out, args.preset, args.merge, write_docs=args.write_docs, log=log)
+        except (ValueError, OSError) as e:
+            parser.error(str(e))
+        print("\n".join(stem + ext for ext in (".csv", ".png", ".md")))
+        return 0
+    knobs = None
+    if args.knobs is not None:
+        names = [k for k in args.knobs.split(",") if k]
+        full = accuracy.QUICK_KNOBS if args.quick else accuracy.KNOBS
+        bad = [k for k in names if k not in accuracy.KNOBS]
+        if bad or not names:
+            parser.error(f"--knobs {args.knobs!r}: the knobs are {', '.join(accuracy.KNOBS)}")
+        knobs = {k: full.get(k, accuracy.KNOBS[k]) for k in names}
     try:
         cases = None if args.cases is None else () if args.cases == "none" else tuple(args.cases.split(","))
         accuracy.run(args.out, quick=args.quick, preset=args.preset, n=args.n, t_end=args.t_end,
-                     seeds=args.seeds, cases=cases, write_docs=args.write_docs, log=log)
+                     seeds=args.seeds, cases=cases, write_docs=args.write_docs, log=log, knobs=knobs,
+                     **({} if args.tc is None else dict(tc=args.tc)))
     except ValueError as e:
         parser.error(str(e))
-    stem = os.path.join(args.out, f"accuracy-{args.preset}")
     print("\n".join(stem + ext for ext in (".csv", ".png", ".md")))
     return 0
 

@@ -22,7 +22,8 @@ def quick_run(tmp_path_factory):
     mp.setattr(accuracy, "QUICK_BASE", ONE_POINT)
     mp.setattr(accuracy, "QUICK_CASES", ("ball",))
     try:
-        assert cli.main(["accuracy", "--quick", "--out", str(out), "--t-end", "0.01", "--quiet"]) == 0
+        assert cli.main(["accuracy", "--quick", "--out", str(out), "--t-end", "0.01", "--tc", "1e-7",
+                         "--quiet"]) == 0
     finally:
         mp.undo()
     return out
@@ -104,6 +105,22 @@ def test_grid_varies_one_knob_at_a_time_and_rejects_unknown_knobs_and_cases(tmp_
         accuracy.run(tmp_path, knobs={"dt": (3e-4,)}, base=ONE_POINT, cases=(), n=120)
 
 
+def test_the_ed_reference_runs_at_the_tc_the_command_is_given(quick_run):
+    import json
+    assert json.loads((quick_run / "accuracy-b.json").read_text())["tc"] == 1e-7
+
+
+def test_the_ed_reference_defaults_to_ed_converged_in_tc():
+    import inspect
+    assert inspect.signature(accuracy.run).parameters["tc"].default == accuracy.REFERENCE_TC <= 1e-7
+
+
+def test_the_accuracy_command_refuses_a_negative_tc(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["accuracy", "--quick", "--out", str(tmp_path), "--tc", "-1"])
+    assert "--tc" in capsys.readouterr().err
+
+
 def test_solver_presets_have_the_documented_values_and_take_overrides():
     for name in ("quick", "paper", "reference"):
         s = jg.Solver.preset(name)
@@ -139,13 +156,18 @@ def test_the_quick_grid_runs_as_shipped(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["a", "b"])
 def test_the_paper_preset_lands_within_the_ed_spread_on_a_reduced_pile(tmp_path, preset):
-    # 120 spheres for 0.03 s, 3 seeds: every pile error below the ED seed-to-seed spread
+    # 120 spheres for 0.03 s, 3 seeds, ED converged in tc: the centre of mass, K(z), pp(z) and the
+    # wall impulse below the ED seed-to-seed spread.  Not the arch time: in so small and short a
+    # pile a crack is a rare event (preset (a): CD's seed 0 cracks at 26 ms, no ED seed cracks by
+    # 30 ms), and one event decides it; at full size "paper"'s arch error is 0.44 (a) and 0.5 (b)
+    # (docs/accuracy.md)
     paper = SOLVER_PRESETS["paper"]
     rows = accuracy.run(tmp_path, preset=preset, knobs={"dt": (paper["dt"],)}, base={**accuracy.BASE, **paper},
                         cases=(), n=120, t_end=0.03, seeds=3, log=lambda *a: None)
     errs = {r["case"]: r["error"] for r in rows if r["case"].startswith("pile:") and r["knob"] != "ed"}
     assert set(errs) == {f"pile:{k}" for k in accuracy.PILE_ERRORS} | {"pile:score"}
-    assert errs["pile:score"] < 1.0, errs
+    continuous = {k: errs[f"pile:{k}"] for k in ("com", "kinetic", "pressure", "wall_impulse")}
+    assert max(continuous.values()) < 1.0, errs
 
 
 def test_splice_replaces_only_its_own_block(tmp_path):
@@ -179,3 +201,49 @@ def test_the_bouncing_balls_gradient_matches_the_closed_form_and_tol_gives_none(
     # d y(60 ms) / d h0 = ((1 + eps)(T - t1) - eps t1) / t1 = -0.208 for one bounce
     assert accuracy.case_error("ball_grad", jg.Solver(dt=1e-4, sweeps=20))["error"] < 1e-4
     assert math.isnan(accuracy.case_error("ball_grad", jg.Solver(dt=1e-4, sweeps=20, tol=1e-4))["error"])
+
+
+def _fake_run(out, knob, values, meta, wall):
+    """Rows as ``run`` writes them for one knob's curve (no simulation): ED first."""
+    rows = [dict(knob="ed", dt=math.nan, sweeps=0, tol=math.nan, accelerate=False, case="pile:ed", error=math.nan,
+                 wall_s=wall, compile_s=0.0, mean_sweeps=math.nan, max_overlap_d=math.nan)]
+    for knob_, s in accuracy.points({knob: values}, accuracy.BASE):
+        for case, err in [("ball", 1e-6)] + [(f"pile:{k}", 0.5) for k in accuracy.PILE_ERRORS] + [("pile:score", 0.5)]:
+            rows.append(dict(knob=knob_, **s, case=case, error=err, wall_s=wall * s["sweeps"] / s["dt"] * 1e-6,
+                             compile_s=0.0, mean_sweeps=float(s["sweeps"]), max_overlap_d=0.0))
+    accuracy._write(out, "b", rows, meta)
+    return rows
+
+
+def test_merge_joins_runs_of_different_knobs_as_one_run_would(tmp_path):
+    meta = dict(preset="b", n=40, t_end=0.01, seeds=(0, 1), every=1e-3, tc=1e-8, quick=False)
+    dts = _fake_run(str(tmp_path / "dt"), "dt", (1e-4, 2e-5), meta, wall=1.0)
+    sws = _fake_run(str(tmp_path / "sw"), "sweeps", (10, 20), meta, wall=2.0)
+    assert cli.main(["accuracy", "--merge", str(tmp_path / "dt"), str(tmp_path / "sw"), "--out", str(tmp_path / "all"),
+                     "--quiet"]) == 0
+    rows = accuracy.read_csv(tmp_path / "all" / "accuracy-b.csv")
+    assert [r["knob"] for r in rows] == ["ed"] + [r["knob"] for r in dts[1:] + sws[1:]]
+    assert rows[0]["wall_s"] == 1.0                                # the first run's ED row
+    base = [r for r in rows if accuracy._key(r) == accuracy._key(accuracy.BASE) and r["case"] == "pile:score"]
+    assert [r["knob"] for r in base] == ["dt", "sweeps"]
+    assert base[0]["wall_s"] == base[1]["wall_s"] == pytest.approx(1.0)    # the first run's (the second measured 2.0)
+    table = (tmp_path / "all" / "accuracy-b.md").read_text()
+    assert "knobs varied: dt, sweeps" in table and table.count("| 2e-05 | 20 | 0 | no |") == 1
+
+
+def test_merge_refuses_runs_of_different_piles(tmp_path):
+    meta = dict(preset="b", n=40, t_end=0.01, seeds=(0, 1), every=1e-3, tc=1e-8, quick=False)
+    _fake_run(str(tmp_path / "a"), "dt", (1e-4,), meta, wall=1.0)
+    _fake_run(str(tmp_path / "b"), "sweeps", (10,), {**meta, "seeds": (0, 1, 2)}, wall=1.0)
+    with pytest.raises(ValueError, match=r"seeds=\(0, 1, 2\)"):
+        accuracy.merge(str(tmp_path / "all"), "b", [str(tmp_path / "a"), str(tmp_path / "b")], log=lambda *a: None)
+
+
+def test_the_knobs_option_runs_only_the_curves_it_names(monkeypatch, tmp_path, capsys):
+    seen = {}
+    monkeypatch.setattr(accuracy, "run", lambda out, **kw: seen.update(kw))
+    assert cli.main(["accuracy", "--knobs", "tol,dt", "--out", str(tmp_path), "--quiet"]) == 0
+    assert seen["knobs"] == {"tol": accuracy.KNOBS["tol"], "dt": accuracy.KNOBS["dt"]}
+    with pytest.raises(SystemExit):
+        cli.main(["accuracy", "--knobs", "teapot", "--out", str(tmp_path)])
+    assert "'teapot'" in capsys.readouterr().err
