@@ -267,12 +267,11 @@ class Solver:
         return cls(**{**SOLVER_PRESETS[name], **overrides})
 
 
-# Set 2026-12-17 from the measurement on the 1562-sphere pile (b) (CD's v_cm at 0.1 s:
-# -0.863 at dt 1e-4, -0.810 at 5e-5 with 50 sweeps, -0.779 at 2e-5 with 20, against ED's -0.780):
-# "quick" = the dt curve's 5e-5 point, "paper" = the chart's base point (2e-5, 20 sweeps),
-# "reference" = past its finest dt with 50 sweeps.  "paper" is within ED's seed spread on every
-# observable at 120 spheres, 3 seeds (slow test in tests/test_accuracy.py); the reduced chart of
-# docs/accuracy.md (400 spheres, 2 seeds) puts no point below 1 yet: rerun it at full size to pick them.
+# Points of the accuracy chart (docs/accuracy.md: 1562 spheres, 0.1 s, seeds 0-2, ED at tc 1e-8 s),
+# kept at tol = 0 so that reverse-mode gradients can use them: "quick" = the dt curve's 5e-5 point
+# (pile score 2.31 in preset (a), 1.34 in (b)), "paper" = the base point (1.27 / 0.953: below 1 in
+# (b), and in (a) as close to ED as the converged points get), "reference" = past the finest dt,
+# with 50 sweeps.  The slow test in tests/test_accuracy.py checks "paper" on a reduced pile.
 SOLVER_PRESETS = {
     "quick": dict(dt=5e-5, sweeps=20),
     "paper": dict(dt=2e-5, sweeps=20),
