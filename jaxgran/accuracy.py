@@ -425,8 +425,8 @@ def run(out: str, *, quick: bool = False, preset: str = "b", knobs: dict | None 
     paper's pile (1562 spheres) for 0.1 s, seeds 0-2.  ``knobs``/``base``/``cases``/``n``/
     ``t_end`` (s)/``seeds`` (an int: 0..k-1, or a sequence) override either.  ``pile=False``
     skips the pile (closed forms only).  ``every`` (s): the pile's recording interval;
-    ``tc`` (s): the ED reference's TC model (``REFERENCE_TC``).  ``write_docs``: a Markdown file to splice the table into
-    (``splice``; the table of docs/accuracy.md is made so).
+    ``tc`` (s): the ED reference's TC model (``REFERENCE_TC``).  ``write_docs``: a Markdown
+    file to splice the table into (``splice``; the table of docs/accuracy.md is made so).
     """
     if preset not in scenes.PRESETS:
         raise ValueError(f"preset must be one of {sorted(scenes.PRESETS)}, got {preset!r}")
@@ -489,7 +489,6 @@ def merge(out: str, preset: str, sources, *, write_docs: str | None = None, log=
     ``MERGE_MATCH``.  A point measured by more than one run (the base point sits on every
     knob's curve) keeps the first run's figures, as one run reuses them; the ED row is the
     first run's.  ``write_docs``: as for ``run``.  Returns the paths written."""
-    import json
     rows, done, meta0, ed = [], {}, None, None
     for src in sources:
         stem = os.path.join(src, f"accuracy-{preset}")

@@ -237,14 +237,18 @@ def _add_crosscheck(sub):
     return p
 
 
+def _check_tc(tc, parser):
+    if not (math.isfinite(tc) and tc >= 0):
+        parser.error(f"--tc must be a number of seconds >= 0, got {tc}")
+
+
 def _check_run_options(args, parser):
     _paper_defaults(args)
     if _whole(1e-3, args.dt) is None:
         parser.error(f"--dt {args.dt} s must divide the 1 ms output interval")
     if _whole(args.t_end, 1e-3) is None:
         parser.error(f"--t-end {args.t_end} s must be a whole number of milliseconds")
-    if not (math.isfinite(args.tc) and args.tc >= 0):
-        parser.error(f"--tc must be a number of seconds >= 0, got {args.tc}")
+    _check_tc(args.tc, parser)
     if args.x64:
         import jax
         jax.config.update("jax_enable_x64", True)
@@ -393,8 +397,8 @@ def _add_accuracy(sub):
 
 
 def _run_accuracy(args, parser):
-    if args.tc is not None and not (math.isfinite(args.tc) and args.tc >= 0):
-        parser.error(f"--tc must be a number of seconds >= 0, got {args.tc}")
+    if args.tc is not None:
+        _check_tc(args.tc, parser)
     if args.t_end is not None and _whole(args.t_end, 1e-3) is None:
         parser.error(f"--t-end {args.t_end} s must be a whole number of milliseconds")
     from . import accuracy
