@@ -304,7 +304,7 @@ def _floats(s):
 
 
 def _add_crackmap(sub):
-    from .crackmap import EPS, MU_WALL, T_CRACK
+    from .crackmap import EPS, MU_WALL, T_CRACK, TC
     p = sub.add_parser(
         "crackmap", help="heat maps over (mu_w, eps) of the chance of a crack across the falling pile",
         description=(
@@ -325,7 +325,8 @@ def _add_crackmap(sub):
     p.add_argument("--workers", metavar="K", type=_positive(int, "--workers"), default=None,
                    help="ED worker processes (default: one per CPU core)")
     _add_run_options(p, engine=True)
-    p.set_defaults(func=_run_crackmap, t_end=T_CRACK, preset="a")
+    # ED converged in tc (the accuracy chart's reference), not ED's 1e-5 s regularisation
+    p.set_defaults(func=_run_crackmap, t_end=T_CRACK, preset="a", tc=TC)
     return p
 
 

@@ -56,6 +56,26 @@ def test_summarise_counts_cracks_before_the_horizon_only():
     assert row["decel_m_s2"] == pytest.approx((0 + g / 2 + g / 2 + g) / 4)
 
 
+def test_the_ed_map_runs_ed_converged_in_tc(monkeypatch, tmp_path):
+    # ED's default tc = 1e-5 s is a regularisation that moves the braking by a factor of 4 at
+    # mu_w = 0.5 (docs/sweeps.md): the map and its command take the accuracy chart's reference
+    from jaxgran import accuracy, ed
+    seen = {}
+
+    def fake_sweep(*args, tc, **kw):
+        seen["tc"] = tc
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(ed, "sweep", fake_sweep)
+    with pytest.raises(RuntimeError, match="stop here"):
+        crackmap.crackmap("a", mu_wall=[0.0], eps=[0.9], seeds=1, engine="ed", out=str(tmp_path), n=60,
+                          relaxed=False)
+    assert seen["tc"] == accuracy.REFERENCE_TC
+    args = cli.build_parser().parse_args(["crackmap"])
+    assert args.tc == accuracy.REFERENCE_TC
+    assert cli.build_parser().parse_args(["paper", "--all"]).tc == 1e-5   # the figures keep ED's default
+
+
 def test_crackmap_rejects_bad_arguments():
     with pytest.raises(ValueError, match="engine"):
         crackmap.crackmap(engine="md")
