@@ -21,8 +21,8 @@
 # docs/sweeps.md.
 #
 # **Wall time**, full mode (390 spheres; a 3 x 3 CD grid over 10 ms; a 3 x 2 x 2 ED crack
-# map over 40 ms): 3 min 39 s as a script on the shared two-core development machine under
-# a load of about 7 (0.69 GB peak), most of it the CD sweep and its compilation; CD and ED
+# map over 40 ms): 42 s as a script on the idle two-core development machine (0.74 GB peak;
+# 3 min 39 s under a load of about 7), most of it the CD sweep and its compilation; CD and ED
 # then agree on every member's centre-of-mass drop within 1 um. `JAXGRAN_SMOKE=1` makes it
 # tiny (20 spheres, 1 ms), which is how the test suite runs it (20-36 s, nearly all of it
 # compiling). Figures show inline in a notebook; run as a script they are
