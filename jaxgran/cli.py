@@ -233,7 +233,8 @@ def _add_crosscheck(sub):
     p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=2,
                    help="number of initial conditions (seeds 0..K-1)")
     _add_run_options(p, engine=False)
-    p.set_defaults(func=_run_crosscheck)
+    from .paper import CROSSCHECK_TC
+    p.set_defaults(func=_run_crosscheck, tc=CROSSCHECK_TC)     # ED converged in tc
     return p
 
 

@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from jaxgran import cli, io, paper
+from jaxgran import accuracy, cli, io, paper
 from jaxgran.scenes import hex_lattice
 
 N = 120          # six rows: small enough for seconds, big enough for every figure
@@ -100,6 +100,8 @@ def test_crosscheck_writes_its_table_plots_and_data(tmp_path):
                      "--quiet"]) == 0
     text = (tmp_path / "crosscheck-b.md").read_text()
     assert "| com_z_max_diff |" in text and "ED seed 1 vs ED seed 0" in text
+    # the cross-check's ED is converged in tc (the accuracy chart's reference), not ED's 1e-5 s
+    assert f"ED: TC model tc = {accuracy.REFERENCE_TC:g} s" in text
     assert (tmp_path / "crosscheck-b.png").stat().st_size > 1000
     with np.load(tmp_path / "crosscheck-b.npz", allow_pickle=False) as f:
         assert f["rows"].shape == (2, len(f["keys"]))
