@@ -28,9 +28,9 @@
 # form: Newton's cradle and a two-ball stack dropped on the floor.  Then the paper's pile
 # in both engines.
 #
-# **Wall time**, full mode (`JAXGRAN_SMOKE` unset: 1562 spheres, 0.05 s in each engine):
-# 4 min measured as a script on the shared two-core development machine under a load of
-# about 10 (the CD run of the pile 2.5 min, ED 0.3 s).  Smoke mode (`JAXGRAN_SMOKE=1`, the
+# **Wall time**, full mode (`JAXGRAN_SMOKE` unset: 1562 spheres, 0.05 s in each engine, CD at
+# `Solver.preset("paper")`, ED at tc = 1e-8 s): 37 s measured as a script on the idle two-core
+# development machine (0.79 GB peak; ED's run of the pile 0.6 s).  Smoke mode (`JAXGRAN_SMOKE=1`, the
 # tests): 120 spheres, 4 ms, about a minute, most of it compiling.  Figures show inline
 # in a notebook; run as a script they are written to `$JAXGRAN_OUT` (default: the current
 # directory).
@@ -42,7 +42,7 @@ import numpy as np
 
 import jaxgran as jg
 import jaxgran.ed as ed
-from jaxgran import analysis, observables, paper, plotting, scenes
+from jaxgran import accuracy, analysis, observables, paper, plotting, scenes
 
 SMOKE = os.environ.get("JAXGRAN_SMOKE", "") not in ("", "0")
 D, R = 1e-3, 0.5e-3
@@ -178,10 +178,12 @@ for e in (1.0, 0.9, 0.5):
 N = 120 if SMOKE else scenes.PAPER_N
 T_END = 0.004 if SMOKE else 0.05
 scene, params, state = scenes.falling_pile("b", n=N)
-f_ed, rec_ed = ed.simulate(scene, params, state, T_END, tc=1e-5, record=paper.RECORD + ("contacts",),
-                           every=1e-3)
+# ED converged in tc, as `jaxgran crosscheck` takes it: its default 1e-5 s is a regularisation
+# that moves the fall by millimetres (docs/accuracy.md, "The ED reference")
+f_ed, rec_ed = ed.simulate(scene, params, state, T_END, tc=accuracy.REFERENCE_TC,
+                           record=paper.RECORD + ("contacts",), every=1e-3)
 print(f"ED: {rec_ed['info']['n_collisions']} collisions in {rec_ed['info']['wall_time_s']:.1f} s")
-f_cd, rec_cd = jg.simulate(scene, params, state, jg.Solver(dt=1e-5, sweeps=20), T_END,
+f_cd, rec_cd = jg.simulate(scene, params, state, jg.Solver.preset("paper"), T_END,
                            record=paper.RECORD + ("contacts",),
                            every=1e-3, progress=not SMOKE)
 print(f"CD: max overlap {rec_cd['info']['max_overlap']:.2e} m")
