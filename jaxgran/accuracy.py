@@ -85,7 +85,7 @@ the centre of mass's fall moves from -39.4 mm at ED's default tc = 1e-5 s to -36
 spread at tc = 1e-5 s is 0.05 mm in (a).  At 1e-8 s the fall agrees with 1e-7 s and 3e-8 s
 within the seed spread, and with converged CD (dt 1e-5 s: -36.2 mm in (a), seed 0); so the
 chart measures CD against ED converged in tc, not against ED's regularisation
-(docs/accuracy.md)."""
+(docs/accuracy.md).  ``paper.crosscheck`` and ``crackmap`` take it too."""
 
 NULL_DV = 1e-6
 """m/s: the rms (per component) of the random velocities added to each pile at release for ED's

@@ -233,8 +233,8 @@ def _add_crosscheck(sub):
     p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=2,
                    help="number of initial conditions (seeds 0..K-1)")
     _add_run_options(p, engine=False)
-    from .paper import CROSSCHECK_TC
-    p.set_defaults(func=_run_crosscheck, tc=CROSSCHECK_TC)     # ED converged in tc
+    from .accuracy import REFERENCE_TC
+    p.set_defaults(func=_run_crosscheck, tc=REFERENCE_TC)     # ED converged in tc
     return p
 
 
@@ -305,7 +305,8 @@ def _floats(s):
 
 
 def _add_crackmap(sub):
-    from .crackmap import EPS, MU_WALL, T_CRACK, TC
+    from .accuracy import REFERENCE_TC
+    from .crackmap import EPS, MU_WALL, T_CRACK
     p = sub.add_parser(
         "crackmap", help="heat maps over (mu_w, eps) of the chance of a crack across the falling pile",
         description=(
@@ -327,7 +328,7 @@ def _add_crackmap(sub):
                    help="ED worker processes (default: one per CPU core)")
     _add_run_options(p, engine=True)
     # ED converged in tc (the accuracy chart's reference), not ED's 1e-5 s regularisation
-    p.set_defaults(func=_run_crackmap, t_end=T_CRACK, preset="a", tc=TC)
+    p.set_defaults(func=_run_crackmap, t_end=T_CRACK, preset="a", tc=REFERENCE_TC)
     return p
 
 

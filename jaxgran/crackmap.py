@@ -28,18 +28,12 @@ from .accuracy import REFERENCE_TC
 from .io import atomic_savefig, atomic_write
 from .sweeps import grid, seed_states, sweep
 
-__all__ = ["crackmap", "summarise", "plot", "MU_WALL", "EPS", "T_CRACK", "TC"]
+__all__ = ["crackmap", "summarise", "plot", "MU_WALL", "EPS", "T_CRACK"]
 
 MU_WALL = (0.0, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0)
 EPS = (0.8, 0.85, 0.9, 0.95, 0.98)
 T_CRACK = 0.08
 """s: the horizon of the crack probability (the paper's pile is followed to about 0.08 s)."""
-
-TC = REFERENCE_TC
-"""s: the ED engine's TC-model duration for the map, the accuracy chart's reference (ED converged
-in tc).  ED's own default, 1e-5 s, is a regularisation with a large effect of its own on the
-braking: at mu_w = 0.5 and eps = 0.8 the mean deceleration is 0.08 g at tc = 1e-5 s and 0.31 g at
-1e-8 s (8 seeds; docs/sweeps.md)."""
 
 COLUMNS = ("mu_wall", "eps", "n_seeds", "p_crack", "t_crack_mean_s", "t_crack_min_s", "decel_m_s2",
            "decel_over_g")
@@ -120,11 +114,13 @@ def _csv_text(rows):
 
 def crackmap(preset: str = "a", mu_wall=MU_WALL, eps=EPS, seeds: int = 8, engine: str = "ed", out: str = ".",
              *, n: int = scenes.PAPER_N, t_end: float = T_CRACK, every: float = 1e-3, dt: float | None = None,
-             sweeps: int | None = None, tc: float = TC, relaxed: bool = True, progress=None, executor=None) -> dict:
+             sweeps: int | None = None, tc: float = REFERENCE_TC, relaxed: bool = True, progress=None, executor=None) -> dict:
     """Run the crack map and write ``out/crackmap-<preset>-<engine>.{png,csv,npz}``
     atomically (the npz is the ``SweepResult``).  Returns {"rows", "paths", "result"}.
 
-    engine "ed": ``jaxgran.ed.sweep`` (a process pool, or ``executor``) with TC model ``tc``;
+    engine "ed": ``jaxgran.ed.sweep`` (a process pool, or ``executor``) with TC model ``tc``
+    (default: ED converged in tc, ``accuracy.REFERENCE_TC``; ED's own 1e-5 s moves the braking at
+    mu_w = 0.5, eps = 0.8 from 0.31 g to 0.08 g: docs/sweeps.md);
     "cd": ``jaxgran.sweep`` with ``Solver.preset("paper", dt=dt, sweeps=sweeps)`` (None:
     the preset's).  ``relaxed=False``: the
     unrelaxed lattices (quick tests only; the paper relaxes its pile).
@@ -142,16 +138,17 @@ def crackmap(preset: str = "a", mu_wall=MU_WALL, eps=EPS, seeds: int = 8, engine
         from .ed import sweep as ed_sweep
         res = ed_sweep(scene, params_grid, states, t_end, seeds=seed_list, observe=observe, every=every,
                        progress=progress, executor=executor, tc=tc)
+        model = f"ED, tc {tc:g} s"
     else:
         from ._types import Solver
         solver = Solver.preset("paper", **{k: v for k, v in (("dt", dt), ("sweeps", sweeps)) if v is not None})
         res = sweep(scene, params_grid, states, solver, t_end, seeds=seed_list,
                     observe=observe, every=every, progress=progress)
+        model = f"CD, dt {solver.dt:g} s, {solver.sweeps} sweeps"
     rows = summarise(res, scene, t_end)
     stem = os.path.join(out, f"crackmap-{preset}-{engine}")
     with atomic_write(stem + ".csv", "w") as f:
         f.write(_csv_text(rows))
-    model = f"ED, tc {tc:g} s" if engine == "ed" else f"CD, dt {solver.dt:g} s, {solver.sweeps} sweeps"
     fig = plot(rows, f"preset ({preset}), {model}, {n} spheres, {len(seed_list)} seeds, 0-{t_end * 1e3:g} ms")
     atomic_savefig(fig, stem + ".png", dpi=110)
     res.to_npz(stem + ".npz")

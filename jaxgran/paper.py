@@ -32,11 +32,6 @@ __all__ = ["run", "PaperRun", "make_figure", "write_figures", "figure_times", "p
            "paper_solver", "PAPER_T_END", "ENGINES", "FIGURE_TIMES"]
 
 PAPER_T_END = 0.1
-
-CROSSCHECK_TC = REFERENCE_TC
-"""s: ED's TC-model duration in ``crosscheck``: ED converged in tc.  ED's default of 1e-5 s moves
-the fall by 3-4 mm in 0.1 s (docs/accuracy.md, "The ED reference"), which the cross-check would
-otherwise report as CD's difference.  The figures (``run``) keep ED's default."""
 """s; the paper's figures cover the fall up to 0.08-0.1 s."""
 ENGINES = ("cd", "ed")
 RECORD = CD_RECORDABLE   # what both engines record
@@ -226,10 +221,12 @@ def _profile_l1(rec_cd, rec_ed, profile, t):
 
 def crosscheck(preset: str = "b", seeds: int = 3, out: str = "jaxgran-crosscheck", *, n: int = scenes.PAPER_N,
                t_end: float = PAPER_T_END, every: float = 1e-3, dt: float | None = None,
-               sweeps: int | None = None, tc: float = CROSSCHECK_TC, progress: bool | None = None, log=print) -> dict:
+               sweeps: int | None = None, tc: float = REFERENCE_TC, progress: bool | None = None, log=print) -> dict:
     """Run both engines on the relaxed piles of seeds 0..seeds-1 and compare them.
 
-    ED runs with the TC model at ``tc`` (default: ED converged in tc, ``CROSSCHECK_TC``).
+    ED runs with the TC model at ``tc`` (default: ED converged in tc, ``accuracy.REFERENCE_TC``;
+    ED's own 1e-5 s would move its fall by 3-4 mm and be reported as CD's difference).  The
+    figures (``run``) keep ED's default.
 
     Writes into ``out``: ``crosscheck-<preset>.md`` (the table: ``compare`` per
     seed, and for scale the same distances between the ED runs of two seeds:
