@@ -61,6 +61,7 @@ MAX_COLORS = 32          # colours are bits of a uint32 mask in the colouring
 COLOR_ROUNDS = 24        # colouring rounds of a first build; the paper's pile needs about 10
 MAX_COLOR_ROUNDS = 1024  # past this many rounds (at MAX_COLORS colours) a colour overflow is an error
 EXACT_COUNT_N = 4000     # up to this many particles the neighbour count is measured pair by pair
+LATTICE_MIN_N = 1000     # Solver(colouring=None): "lattice" for hexagonal packings of at least this many
 HEADROOM, SLACK = 1.5, 2  # a measured capacity c is sized to HEADROOM c + SLACK
 
 
@@ -81,6 +82,7 @@ class ContactCache:
     overflow: int32 bit mask of the last build (``OVERFLOW_*``).
     x_lo:     (N, 2) the low-order part of the positions, x = state.x + x_lo,
               kept in single precision only (zeros in double; see ``_step``).
+    colouring: "greedy" or "lattice" (static; see ``_structure``).
     """
 
     partner: Any
@@ -95,6 +97,7 @@ class ContactCache:
     max_neighbors: int = static()
     max_per_cell: int = static()
     color_rounds: int = static()
+    colouring: str = static(default="greedy")
 
     @property
     def max_colors(self) -> int:
@@ -151,15 +154,75 @@ def _candidates(x, radius, skin, max_per_cell, max_neighbors):
     return nbr, bits
 
 
-def _color(nbr, max_colors, rounds):
+HEXATIC_MIN = 0.5
+"""|psi_6| of the candidate edges above which the colouring prefers lattice colours."""
+
+
+def _lattice_preference(x, nbr):
+    """Each edge's preferred colour, as a uint32 bit (N, K): k + 3 p for lattice
+    direction k and parity p; 0 (no preference) unless the candidate graph is a
+    hexagonal packing.
+
+    In a hexagonal packing the candidate edges run along three directions k (60
+    degrees apart) and along each direction they form chains in which alternate edges
+    share no particle, so direction and parity colour the lattice with Delta = 6
+    colours (greedy colouring in a random order needs about 9).  The packing counts as
+    hexagonal when the edges' bond-orientational order |psi_6| = |<exp(6 i theta)>|
+    exceeds ``HEXATIC_MIN`` (1 on a lattice, about 0 on a square or random packing);
+    arg(psi_6) / 6 is the lattice's orientation.  The parity is the edge midpoint's
+    position along its direction, in units of the direction's mean spacing, less the
+    direction's phase: the midpoints of neighbouring chains are shifted by half a
+    spacing, so the phase (the circular mean of the midpoints modulo half a spacing)
+    keeps every lattice midpoint a quarter spacing from a rounding boundary, wherever
+    the packing sits.  Both rows of an edge compute the same bit.  Where the packing
+    is not a perfect lattice this is only a hint: the rounds fall back to the lowest
+    free colour and ``_kempe`` repairs what is left above Delta.  The colours run
+    through the three directions before the parity changes (k + 3 p, not 2 k + p): on a
+    settled pile the sweeps then converge about as fast as in the greedy order, and
+    slower with the directions one after another (residual after 1000 sweeps 1.1e-4
+    m/s against 8e-5).
+    """
+    n = nbr.shape[0]
+    i = jnp.arange(n, dtype=jnp.int32)[:, None]
+    valid = nbr < n
+    a, b = jnp.where(valid, jnp.minimum(i, nbr), 0), jnp.where(valid, jnp.maximum(i, nbr), 0)
+    x = x - jnp.min(x, axis=0)
+    d = x[b] - x[a]
+    mid = 0.5 * (x[a] + x[b])
+    theta = jnp.arctan2(d[..., 1], d[..., 0])
+    count = jnp.maximum(jnp.sum(valid, dtype=x.dtype), 1)
+    psi_re = jnp.sum(jnp.where(valid, jnp.cos(6 * theta), 0)) / count
+    psi_im = jnp.sum(jnp.where(valid, jnp.sin(6 * theta), 0)) / count
+    hexagonal = psi_re * psi_re + psi_im * psi_im > HEXATIC_MIN ** 2
+
+    def bits(_):
+        theta0 = jnp.arctan2(psi_im, psi_re) / 6
+        angles = theta0 + jnp.arange(3, dtype=x.dtype) * (jnp.pi / 3)
+        axes = jnp.stack([jnp.cos(angles), jnp.sin(angles)])                         # (2, 3)
+        proj = jnp.abs(d @ axes)                                                      # (N, K, 3)
+        k = jnp.argmax(proj, axis=-1).astype(jnp.int32)        # the lattice direction closest to the edge's
+        on = valid[..., None] & (k[..., None] == jnp.arange(3, dtype=jnp.int32))
+        per = jnp.maximum(jnp.sum(on, axis=(0, 1), dtype=x.dtype), 1)
+        spacing = jnp.sum(jnp.where(on, proj, 0), axis=(0, 1)) / per
+        s = jnp.take_along_axis(mid @ axes / jnp.where(spacing > 0, spacing, 1), k[..., None], axis=-1)[..., 0]
+        turn = (4 * jnp.pi * s)[..., None]                                           # period: half a spacing
+        phase = jnp.arctan2(jnp.sum(jnp.where(on, jnp.sin(turn), 0), axis=(0, 1)),
+                            jnp.sum(jnp.where(on, jnp.cos(turn), 0), axis=(0, 1))) / (4 * jnp.pi)
+        parity = jnp.mod(jnp.floor(s - phase[k] + 0.25).astype(jnp.int32), 2)
+        return jnp.left_shift(jnp.uint32(1), (k + 3 * parity).astype(jnp.uint32))
+
+    return jax.lax.cond(hexagonal, bits, lambda _: jnp.zeros(nbr.shape, jnp.uint32), None)
+
+
+def _color(nbr, preferred, rounds):
     """Edge colouring of the candidate graph by parallel greedy rounds.
 
-    Each round, every uncoloured edge proposes the lowest colour free at both its
-    ends; it takes it unless an edge of higher (hashed, unique) priority at one of
-    its ends proposes the same colour.  Many edges per particle are coloured per
-    round, and the result is close to sequential greedy colouring.  Both rows
-    holding an edge decide identically.
-    Returns (colour (N, K) int32, -1 for padding, overflow bool).
+    Each round, every uncoloured edge proposes its ``preferred`` colour (a uint32 bit
+    per slot, see ``_lattice_preference``) if it is free at both its ends, else the
+    lowest colour free at both; it takes it unless an edge of higher (hashed,
+    unique) priority at one of its ends proposes the same colour.  Many edges per
+    particle are coloured per round.  Both rows holding an edge decide identically.
+    Returns (colour (N, K) int32, -1 for padding; whether edges were left uncoloured).
     """
     n = nbr.shape[0]
     i = jnp.arange(n, dtype=jnp.int32)[:, None]
@@ -173,7 +236,8 @@ def _color(nbr, max_colors, rounds):
         colour, used, k = carry
         unc = valid & (colour < 0)
         free = ~(used[:, None] | used[nb])
-        low = jnp.where(unc, free & (~free + jnp.uint32(1)), jnp.uint32(0))
+        lowest = free & (~free + jnp.uint32(1))
+        low = jnp.where(unc, jnp.where((free & preferred) != 0, preferred, lowest), jnp.uint32(0))
         rival = unc[:, None, :] & (low[:, None, :] == low[:, :, None])
         best = jnp.max(jnp.where(rival, prio[:, None, :], jnp.uint32(0)), axis=2)
         mine = unc & (prio == best) & (low != 0)
@@ -191,21 +255,126 @@ def _color(nbr, max_colors, rounds):
 
     init = (jnp.full(nbr.shape, -1, jnp.int32), jnp.zeros((n,), jnp.uint32), jnp.zeros((), jnp.int32))
     colour, _, _ = jax.lax.while_loop(more, one_round, init)
-    over = jnp.any(valid & ((colour < 0) | (colour >= max_colors)))
-    return colour, over
+    return colour, jnp.any(valid & (colour < 0))
 
 
-def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds):
-    """(partner (C, N), overflow bits) of a build at ``x``: integers only."""
+KEMPE_TRIES = 64
+"""Edges above the target colour count that one ``_kempe`` pass tries to move down."""
+
+
+def _kempe(partner, target, tries=KEMPE_TRIES):
+    """Move edges of colours >= ``target`` into colours < ``target`` by Kempe-chain swaps.
+
+    ``partner`` (C, N): the partner table (N for none).  For an edge (u, v) of a high
+    colour, take a colour a < target free at u and b < target free at v.  The a/b
+    chain from v (v - a - p1 - b - p2 - a ...) is a path, since v has no b edge; if
+    it does not reach u, swapping a and b along it frees a at v, and the edge takes a
+    (Vizing's argument; with a = b free at both ends the chain is v alone).  Every
+    (a, b) pair is tried before the edge is left where it is.  The edges are taken one
+    at a time (a sequential loop), and only if there are at most ``tries`` of them
+    (the lattice-preferring rounds leave 15-20 on the paper's pile; a greedy colouring
+    of another packing may leave hundreds, and then the target is out of reach).
+    Returns the table.
+    """
+    n_col, n = partner.shape
+    k = jnp.arange(n + 1, dtype=jnp.int32)
+    row = jnp.arange(n_col, dtype=jnp.int32)
+    low = row < target
+    bad = (partner < n) & (jnp.arange(n, dtype=jnp.int32)[None, :] < partner) & (row[:, None] >= target)
+    count = jnp.sum(bad, dtype=jnp.int32)
+    # the particles holding them at their lower end, listed by a running count
+    holds = jnp.any(bad, axis=0)
+    slot = jnp.where(holds, jnp.cumsum(holds, dtype=jnp.int32) - 1, tries)
+    us = jnp.zeros((tries,), jnp.int32).at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+
+    def walk(p, v, a, b):
+        def more(c):
+            _, m, cur, col = c
+            return (p[col, cur] < n) & (m < n)
+
+        def extend(c):
+            path, m, cur, col = c
+            nxt = p[col, cur]
+            return path.at[m + 1].set(nxt), m + 1, nxt, a + b - col
+
+        path = jnp.full((n + 1,), n, jnp.int32).at[0].set(v)
+        path, m, _, _ = jax.lax.while_loop(more, extend, (path, jnp.int32(0), v, a))
+        return path, m
+
+    def swapped(p, path, m, a, b, h, u, v):
+        on = k <= m
+        pv = jnp.where(on, path, n)                              # column n: a discarded ghost
+        g = jnp.concatenate([p, jnp.full((n_col, 1), n, jnp.int32)], axis=1)
+        g = g.at[a, pv].set(n).at[b, pv].set(n)                 # the chain's edges, cleared
+        even = k % 2 == 0
+        fwd, bwd = k < m, (k >= 1) & on
+        nxt, prv = path[jnp.minimum(k + 1, n)], path[jnp.maximum(k - 1, 0)]
+        # edge (j, j + 1) had colour a for even j, b for odd j: exchanged, written from both ends
+        g = g.at[jnp.where(even, b, a), jnp.where(fwd, pv, n)].set(jnp.where(fwd, nxt, n))
+        g = g.at[jnp.where(even, a, b), jnp.where(bwd, pv, n)].set(jnp.where(bwd, prv, n))
+        g = g.at[h, u].set(n).at[h, v].set(n).at[a, u].set(v).at[a, v].set(u)
+        return g[:, :n]
+
+    def fix(p, h, u):
+        v = p[h, u]
+        fu, fv = low & (p[:, u] == n), low & (p[:, v] == n)
+
+        def one_pair(c):
+            p, _, left = c
+            ab = jnp.argmax(left.reshape(-1)).astype(jnp.int32)
+            a, b = ab // n_col, ab % n_col
+            path, m = walk(p, v, a, b)
+            ok = ~jnp.any(path == u)
+            p = jax.lax.cond(ok, lambda p: swapped(p, path, m, a, b, h, u, v), lambda p: p, p)
+            return p, ok, left.at[a, b].set(False)
+
+        p, _, _ = jax.lax.while_loop(lambda c: ~c[1] & jnp.any(c[2]), one_pair,
+                                     (p, jnp.bool_(False), fu[:, None] & fv[None, :]))
+        return p
+
+    def fix_particle(j, p):
+        # its high edges, from the table as it came: no swap moves an edge above the target
+        def one_edge(c):
+            p, left = c
+            h = jnp.argmax(left).astype(jnp.int32)
+            return fix(p, h, us[j]), left.at[h].set(False)
+
+        return jax.lax.while_loop(lambda c: jnp.any(c[1]), one_edge, (p, bad[:, us[j]]))[0]
+
+    # more edges above the target than tries: the target is out of reach, spend nothing
+    return jax.lax.fori_loop(0, jnp.where(count <= tries, jnp.sum(holds, dtype=jnp.int32), 0), fix_particle, partner)
+
+
+def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring="greedy"):
+    """(partner (C, N), overflow bits) of a build at ``x``: integers only.
+
+    Each colour is one dense pass per sweep, so fewer colours make every sweep
+    cheaper.  ``colouring`` (static): "greedy", the parallel greedy rounds alone; or
+    "lattice", rounds that prefer each edge's lattice colour (``_lattice_preference``),
+    then Kempe swaps towards Delta + 1 and Delta colours (Delta: the largest candidate
+    count of a particle, a lower bound), the empty colours last.  On the paper's pile
+    the first takes 9 colours, the second 6; the second's rebuild compiles about 1.7 s
+    longer."""
     n = x.shape[0]
     nbr, bits = _candidates(x, radius, skin, max_per_cell, max_neighbors)
-    colour, over = _color(nbr, max_colors, color_rounds)
-    bits = bits | jnp.where(over, OVERFLOW_COLORS, 0)
-    # each edge to its colour's row; padding (colour -1) and overflowing colours fall off
-    rows = jnp.where(colour < 0, max_colors, colour)
     i = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
-    partner = jnp.full((max_colors, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
-    return partner, jnp.asarray(bits, jnp.int32)
+    if colouring == "greedy":
+        colour, uncoloured = _color(nbr, jnp.zeros(nbr.shape, jnp.uint32), color_rounds)
+        # greedy colours are contiguous from 0: each edge to its colour's row, the
+        # padding (colour -1) and the colours past max_colors fall off
+        rows = jnp.where(colour < 0, max_colors, colour)
+        partner = jnp.full((max_colors, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
+        over = uncoloured | jnp.any(colour >= max_colors)
+    else:
+        colour, uncoloured = _color(nbr, _lattice_preference(x, nbr), color_rounds)
+        rows = jnp.where(colour < 0, MAX_COLORS, colour)
+        partner = jnp.full((MAX_COLORS, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
+        delta = jnp.max(jnp.sum(nbr < n, axis=1)).astype(jnp.int32)
+        partner = jax.lax.fori_loop(0, 2, lambda j, p: _kempe(p, delta + 1 - j), partner)
+        partner = partner[jnp.argsort(~jnp.any(partner < n, axis=1), stable=True)]
+        over = uncoloured | jnp.any(partner[max_colors:] < n)
+        partner = partner[:max_colors]
+    return partner, jnp.asarray(bits | jnp.where(over, OVERFLOW_COLORS, 0), jnp.int32)
 
 
 def _warm_source(old_partner, partner):
@@ -220,10 +389,11 @@ def _carry(arr, src):
     return jnp.take_along_axis(jnp.concatenate([arr, jnp.zeros_like(arr[:1])]), src, axis=0)
 
 
-def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, color_rounds, old=None):
+def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, color_rounds, old=None,
+          colouring="greedy"):
     """Build a ``ContactCache`` at positions ``x``; carry impulses over from ``old``."""
     n = x.shape[0]
-    partner, bits = _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds)
+    partner, bits = _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring)
     dtype = x.dtype
     if old is None:
         pn = pt = jnp.zeros((max_colors, n), dtype)
@@ -236,7 +406,7 @@ def build(x, radius, n_walls, skin, max_neighbors, max_per_cell, max_colors, col
     x_lo = jnp.zeros_like(x) if old is None else old.x_lo
     return ContactCache(partner=partner, pn=pn, pt=pt, wall_pn=wall_pn, wall_pt=wall_pt, x_ref=x,
                         overflow=bits, x_lo=x_lo, skin=skin, max_neighbors=max_neighbors,
-                        max_per_cell=max_per_cell, color_rounds=color_rounds)
+                        max_per_cell=max_per_cell, color_rounds=color_rounds, colouring=colouring)
 
 
 def relative_spread(d):
@@ -268,7 +438,8 @@ def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
     so reverse mode differentiates them and never the loop.
     """
     xs = jax.lax.stop_gradient(x)
-    args = (radius, cache.skin, cache.max_neighbors, cache.max_per_cell, cache.max_colors, cache.color_rounds)
+    args = (radius, cache.skin, cache.max_neighbors, cache.max_per_cell, cache.max_colors, cache.color_rounds,
+            cache.colouring)
     n_colors, n = cache.partner.shape
     keep = jnp.broadcast_to(jnp.arange(n_colors, dtype=jnp.int32)[:, None], (n_colors, n))
 
@@ -283,7 +454,31 @@ def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
     return new, rebuilt
 
 
-_build_jit = jax.jit(build, static_argnums=(2, 3, 4, 5, 6, 7))
+_build_jit = jax.jit(build, static_argnums=(2, 3, 4, 5, 6, 7), static_argnames=("colouring",))
+
+
+def _hexagonal(xs, rs, skin, sample=1000, chunk=100):
+    """Whether the candidate pairs of concrete positions ``xs`` form a hexagonal packing:
+    bond order |psi_6| > ``HEXATIC_MIN``, measured on the pairs of at most ``sample``
+    evenly spaced particles (NumPy, on the host, ``chunk`` rows at a time)."""
+    rows = np.unique(np.linspace(0, len(xs) - 1, min(sample, len(xs))).astype(int))
+    total, count = 0j, 0
+    for part in np.array_split(rows, max(1, len(rows) // chunk)):
+        d = xs[None, :, :] - xs[part, None, :]
+        cut = rs[part, None] + rs[None, :] + skin
+        near = (np.sum(d * d, -1) < cut * cut) & (part[:, None] != np.arange(len(xs))[None, :])
+        total += np.sum(np.exp(6j * np.arctan2(d[..., 1][near], d[..., 0][near])))
+        count += int(near.sum())
+    return count > 0 and abs(total / count) > HEXATIC_MIN
+
+
+def choose_colouring(solver, xs, rs, skin) -> str:
+    """``solver.colouring``, or for None: "lattice" for a hexagonal packing of at least
+    ``LATTICE_MIN_N`` particles, else "greedy" (where the longer compilation of the
+    lattice colouring's rebuild would not pay for itself in a typical run)."""
+    if solver.colouring is not None:
+        return solver.colouring
+    return "lattice" if len(xs) >= LATTICE_MIN_N and _hexagonal(xs, rs, skin) else "greedy"
 
 
 def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None) -> ContactCache:
@@ -323,13 +518,14 @@ def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None
     k_cell = size(solver.max_per_cell, occ.max(), 4, old and old.max_per_cell, OVERFLOW_CELL)
     k_nbr = size(solver.max_neighbors, nn, 8, old and old.max_neighbors, OVERFLOW_NEIGHBORS)
     rounds = COLOR_ROUNDS if old is None else old.color_rounds * (2 if bits & OVERFLOW_COLORS else 1)
+    colouring = old.colouring if old is not None else choose_colouring(solver, xs, rs, skin)
     trial = None
     if solver.max_colors is not None:
         k_col = solver.max_colors
     else:
         # colour once with every colour available, then keep what was used plus
         # headroom: each colour is one dense pass per sweep, so unused ones cost time
-        trial = _build_jit(x, radius, n_walls, skin, k_nbr, k_cell, MAX_COLORS, rounds)
+        trial = _build_jit(x, radius, n_walls, skin, k_nbr, k_cell, MAX_COLORS, rounds, colouring=colouring)
         used = int(np.max(np.where(np.asarray(trial.partner) < len(xs), np.arange(MAX_COLORS)[:, None], -1))) + 1
         k_col = used + 1      # one spare; a colour overflow regrows
         if old is None:
@@ -344,4 +540,4 @@ def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None
     if bits & OVERFLOW_COLORS and old is not None and old.max_colors >= MAX_COLORS and old.color_rounds >= MAX_COLOR_ROUNDS:
         raise RuntimeError(f"the contact colouring needs more than {MAX_COLORS} colours; the packing is too dense "
                            "for the colouring's bit masks (reduce Solver.skin)")
-    return _build_jit(x, radius, n_walls, skin, k_nbr, k_cell, k_col, rounds, old=old)
+    return _build_jit(x, radius, n_walls, skin, k_nbr, k_cell, k_col, rounds, old=old, colouring=colouring)

@@ -67,7 +67,8 @@ def allocate_members(scene: Scene, state: State, solver: Solver, bits: int = 0) 
     trial = [allocate(x, scene.radius, n_walls, solver, old=o, v=v) for x, v, o in zip(xs, vs, olds)]
     fixed = solver.replace(
         skin=max(c.skin for c in trial), max_neighbors=max(c.max_neighbors for c in trial),
-        max_per_cell=max(c.max_per_cell for c in trial), max_colors=max(c.max_colors for c in trial))
+        max_per_cell=max(c.max_per_cell for c in trial), max_colors=max(c.max_colors for c in trial),
+        colouring="lattice" if any(c.colouring == "lattice" for c in trial) else "greedy")
     caches = [allocate(x, scene.radius, n_walls, fixed, old=o) for x, o in zip(xs, olds)]
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *caches)
 

@@ -210,6 +210,13 @@ class Solver:
     max_neighbors, max_per_cell, max_colors: capacities of the contact buffers;
               ``None`` sizes them from the initial configuration with headroom.
               Overflow is flagged in ``info`` and handled by ``simulate``.
+    colouring: how the contacts are coloured (each colour is one pass of every
+              sweep): "greedy" (parallel greedy rounds: 9 colours on the paper's
+              pile), "lattice" (rounds that prefer each edge's lattice direction
+              and parity, then Kempe-chain swaps towards the lower bound: 6 there;
+              its neighbour-list rebuild compiles about 1.7 s longer), or ``None``:
+              "lattice" for a hexagonal packing of at least 1000 spheres, else
+              "greedy".  Decided when the contact buffers are sized.
     """
 
     dt: float = static(default=1e-5)
@@ -222,6 +229,7 @@ class Solver:
     max_neighbors: Optional[int] = static(default=None)
     max_per_cell: Optional[int] = static(default=None)
     max_colors: Optional[int] = static(default=None)
+    colouring: Optional[str] = static(default=None)
 
     def __post_init__(self):
         for name, typ in (("dt", float), ("tol", float), ("overlap_relax", float)):
@@ -251,6 +259,8 @@ class Solver:
                 raise ValueError(f"Solver.{name} must be a positive int or None, got {val!r}")
         if not isinstance(self.accelerate, bool):
             raise TypeError(f"Solver.accelerate must be True or False, got {self.accelerate!r}")
+        if self.colouring is not None and self.colouring not in COLOURINGS:
+            raise ValueError(f"Solver.colouring must be one of {COLOURINGS} or None, got {self.colouring!r}")
         if self.friction is not None and not isinstance(self.friction, bool):
             raise TypeError(f"Solver.friction must be True, False or None, got {self.friction!r}")
 
@@ -266,6 +276,9 @@ class Solver:
             raise ValueError(f"unknown Solver preset {name!r}; the presets are {sorted(SOLVER_PRESETS)}")
         return cls(**{**SOLVER_PRESETS[name], **overrides})
 
+
+COLOURINGS = ("greedy", "lattice")
+"""The contact colourings ``Solver.colouring`` names (``_contacts._structure``)."""
 
 # Points of the accuracy chart (docs/accuracy.md: 1562 spheres, 0.1 s, seeds 0-2, ED at tc 1e-8 s),
 # kept at tol = 0 so that reverse-mode gradients can use them: "paper" = the cheapest point whose

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
+from jaxgran import _contacts
 from jaxgran._contacts import allocate, build
+from jaxgran.scenes import falling_pile
 
 R, M = 5e-4, 1e-3
 # one compiled program per capacity, as simulate builds it (op by op it is ~120 small ones)
@@ -51,6 +53,58 @@ def test_each_colour_is_a_matching():
     for c in range(p.shape[0]):
         members = p[c][p[c] < len(x)]
         assert len(set(members.tolist())) == len(members)   # no particle twice in a colour
+
+
+def colours_used(partner, n):
+    return int(np.sum(np.any(np.asarray(partner) < n, axis=1)))
+
+
+def test_the_papers_pile_takes_as_few_colours_as_its_most_crowded_sphere():
+    # a sphere with Delta candidates needs Delta colours (the lower bound); the hexagonal
+    # pile reaches it (greedy rounds in a random order took 9 for Delta = 6)
+    for seed in (0, 1):
+        scene, _, state = falling_pile("b", seed=seed)
+        cache = allocate(state.x, scene.radius, 2, jg.Solver(dt=2e-5), v=state.v)
+        p, n = np.asarray(cache.partner), state.x.shape[0]
+        delta = int(np.max(np.sum(p < n, axis=0)))
+        assert delta == 6
+        assert colours_used(p, n) == delta
+        assert cache.max_colors == delta + 1                  # one spare
+
+
+def test_the_lattice_colouring_is_chosen_for_large_hexagonal_packings_only():
+    skin = 0.4 * R
+    hexagonal = falling_pile("b", relaxed=False)[2].x
+    small = falling_pile("b", n=400, relaxed=False)[2].x
+    square, r = packing(1200)
+    choose = lambda x, solver=jg.Solver(): _contacts.choose_colouring(solver, np.asarray(x, float),
+                                                                        np.full(len(x), R), skin)
+    assert choose(hexagonal) == "lattice"
+    assert choose(small) == "greedy" and choose(square) == "greedy"
+    assert choose(small, jg.Solver(colouring="lattice")) == "lattice"
+    assert choose(hexagonal, jg.Solver(colouring="greedy")) == "greedy"
+
+
+def test_kempe_swaps_colour_a_bipartite_graph_with_delta_colours():
+    # Koenig's theorem: a bipartite graph's edges take Delta colours, and the Kempe-chain
+    # argument proving it is the one _kempe runs; the square packing is bipartite
+    x, r = packing(400)
+    n = len(x)
+    nbr, _ = _contacts._candidates(jnp.array(x), jnp.array(r), 0.4 * float(r.max()), 8, 12)
+    colour, _ = _contacts._color(nbr, jnp.zeros(nbr.shape, jnp.uint32), 24)   # greedy, no preference
+    rows = jnp.where(colour < 0, _contacts.MAX_COLORS, colour)
+    i = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
+    greedy = jnp.full((_contacts.MAX_COLORS, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
+    delta = int(np.max(np.sum(np.asarray(nbr) < n, axis=1)))
+    assert colours_used(greedy, n) > delta
+    kempe = jax.jit(_contacts._kempe, static_argnums=2)(greedy, jnp.int32(delta), 4096)
+    assert colours_used(kempe, n) == delta
+    edges = lambda p: {(min(i, j), max(i, j)) for c, row in enumerate(np.asarray(p)) for i, j in enumerate(row) if j < n}
+    assert edges(kempe) == edges(greedy)
+    p = np.asarray(kempe)
+    for c in range(p.shape[0]):
+        m = p[c] < n
+        assert np.all(p[c, p[c][m]] == np.arange(n)[m])       # both ends in the same colour: a matching
 
 
 def test_too_small_buffers_raise_their_overflow_bits():

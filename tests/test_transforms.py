@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
+from jaxgran import _contacts
 from jaxgran._rollout import rollout_jit as _rollout_jit
 
 from closed_forms import ball_gap
@@ -64,10 +65,19 @@ def test_changing_an_effect_flag_recompiles():
     assert _rollout_jit._cache_size() == mid + 1
 
 
+def build_size(scene, state):
+    """Lines of the lowered neighbour-list build (integers only, untouched by any effect)."""
+    c = state.contacts
+    build = jax.jit(lambda x: _contacts._structure(x, scene.radius, c.skin, c.max_neighbors, c.max_per_cell,
+                                                   c.max_colors, c.color_rounds))
+    return len(build.lower(state.x).as_text().splitlines())
+
+
 def lowered_size(scene, params, state, solver, record=()):
-    """Lines of the lowered program; ``params`` stay concrete, so effects are inferred."""
+    """Lines of the lowered program less its neighbour-list build's (which would only
+    dilute the comparisons); ``params`` stay concrete, so effects are inferred."""
     text = jax.jit(lambda s: jg.rollout(scene, params, s, solver, 4, record=record)).lower(state).as_text()
-    return len(text.splitlines())
+    return len(text.splitlines()) - build_size(scene, state)
 
 
 def test_a_frictionless_scene_compiles_no_friction_or_rotation():
@@ -81,7 +91,8 @@ def test_a_frictionless_scene_compiles_no_friction_or_rotation():
     assert smooth < 0.9 * rough
     # under a trace the user declares it: Solver(friction=False) gives the same program
     declared = jax.jit(lambda p, s: jg.rollout(scene, p, s, solver.replace(friction=False), 4)[0])
-    assert len(declared.lower(jg.Params(eps=0.9, mu=0.0), state).as_text().splitlines()) < 0.9 * rough
+    text = declared.lower(jg.Params(eps=0.9, mu=0.0), state).as_text()
+    assert len(text.splitlines()) - build_size(scene, state) < 0.9 * rough
     # and the frictionless program leaves spins untouched
     fin, _, _ = jg.rollout(scene, jg.Params(eps=0.9, mu=0.0), state, solver, 50)
     np.testing.assert_array_equal(np.asarray(fin.omega), np.asarray(state.omega))

@@ -78,6 +78,11 @@ def test_a_non_boolean_accelerate_is_rejected():
         jg.Solver(accelerate=1)
 
 
+def test_an_unknown_colouring_is_rejected_by_name():
+    with pytest.raises(ValueError, match="colouring.*'hash'"):
+        jg.Solver(colouring="hash")
+
+
 def test_end_time_before_the_state_time_is_rejected():
     state = ok()[2].replace(t=1.0)
     with pytest.raises(ValueError, match="t_end"):
