@@ -29,8 +29,8 @@
 # in both engines.
 #
 # **Wall time**, full mode (`JAXGRAN_SMOKE` unset: 1562 spheres, 0.05 s in each engine, CD at
-# `Solver.preset("paper")`, ED at tc = 1e-8 s): 37 s measured as a script on the idle two-core
-# development machine (0.79 GB peak; ED's run of the pile 0.6 s).  Smoke mode (`JAXGRAN_SMOKE=1`, the
+# `Solver.preset("paper")`, ED at tc = 1e-8 s): 24 s measured as a script on the idle two-core
+# development machine (0.94 GB peak; ED's run of the pile 0.6 s).  Smoke mode (`JAXGRAN_SMOKE=1`, the
 # tests): 120 spheres, 4 ms, about a minute, most of it compiling.  Figures show inline
 # in a notebook; run as a script they are written to `$JAXGRAN_OUT` (default: the current
 # directory).
