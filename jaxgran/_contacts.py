@@ -353,7 +353,7 @@ def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_r
     "lattice", rounds that prefer each edge's lattice colour (``_lattice_preference``),
     then Kempe swaps towards Delta + 1 and Delta colours (Delta: the largest candidate
     count of a particle, a lower bound), the empty colours last.  On the paper's pile
-    the first takes 9 colours, the second 6; the second's rebuild compiles about 1.7 s
+    the first takes 9 colours, the second 6; the second's rebuild compiles about 1.5 s
     longer."""
     n = x.shape[0]
     nbr, bits = _candidates(x, radius, skin, max_per_cell, max_neighbors)

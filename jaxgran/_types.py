@@ -214,7 +214,7 @@ class Solver:
               sweep): "greedy" (parallel greedy rounds: 9 colours on the paper's
               pile), "lattice" (rounds that prefer each edge's lattice direction
               and parity, then Kempe-chain swaps towards the lower bound: 6 there;
-              its neighbour-list rebuild compiles about 1.7 s longer), or ``None``:
+              its neighbour-list rebuild compiles about 1.5 s longer), or ``None``:
               "lattice" for a hexagonal packing of at least 1000 spheres, else
               "greedy".  Decided when the contact buffers are sized.
     """
