@@ -357,24 +357,26 @@ def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_r
     longer."""
     n = x.shape[0]
     nbr, bits = _candidates(x, radius, skin, max_per_cell, max_neighbors)
-    i = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
-    if colouring == "greedy":
-        colour, uncoloured = _color(nbr, jnp.zeros(nbr.shape, jnp.uint32), color_rounds)
-        # greedy colours are contiguous from 0: each edge to its colour's row, the
-        # padding (colour -1) and the colours past max_colors fall off
-        rows = jnp.where(colour < 0, max_colors, colour)
-        partner = jnp.full((max_colors, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
-        over = uncoloured | jnp.any(colour >= max_colors)
-    else:
-        colour, uncoloured = _color(nbr, _lattice_preference(x, nbr), color_rounds)
-        rows = jnp.where(colour < 0, MAX_COLORS, colour)
-        partner = jnp.full((MAX_COLORS, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
+    lattice = colouring == "lattice"
+    preferred = _lattice_preference(x, nbr) if lattice else jnp.zeros(nbr.shape, jnp.uint32)
+    colour, uncoloured = _color(nbr, preferred, color_rounds)
+    partner = _partner_table(nbr, colour, MAX_COLORS)
+    if lattice:
         delta = jnp.max(jnp.sum(nbr < n, axis=1)).astype(jnp.int32)
         partner = jax.lax.fori_loop(0, 2, lambda j, p: _kempe(p, delta + 1 - j), partner)
         partner = partner[jnp.argsort(~jnp.any(partner < n, axis=1), stable=True)]
-        over = uncoloured | jnp.any(partner[max_colors:] < n)
-        partner = partner[:max_colors]
-    return partner, jnp.asarray(bits | jnp.where(over, OVERFLOW_COLORS, 0), jnp.int32)
+    # (greedy colours are contiguous from 0: nothing to move)
+    over = uncoloured | jnp.any(partner[max_colors:] < n)
+    return partner[:max_colors], jnp.asarray(bits | jnp.where(over, OVERFLOW_COLORS, 0), jnp.int32)
+
+
+def _partner_table(nbr, colour, n_rows):
+    """The partner table (n_rows, N) of neighbour rows ``nbr`` (N, K) and their edges'
+    colours (N, K): each edge to its colour's row; padding (colour -1) falls off."""
+    n = nbr.shape[0]
+    i = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
+    rows = jnp.where(colour < 0, n_rows, colour)
+    return jnp.full((n_rows, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
 
 
 def _warm_source(old_partner, partner):

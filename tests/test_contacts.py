@@ -92,9 +92,7 @@ def test_kempe_swaps_colour_a_bipartite_graph_with_delta_colours():
     n = len(x)
     nbr, _ = _contacts._candidates(jnp.array(x), jnp.array(r), 0.4 * float(r.max()), 8, 12)
     colour, _ = _contacts._color(nbr, jnp.zeros(nbr.shape, jnp.uint32), 24)   # greedy, no preference
-    rows = jnp.where(colour < 0, _contacts.MAX_COLORS, colour)
-    i = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
-    greedy = jnp.full((_contacts.MAX_COLORS, n), n, jnp.int32).at[rows, i].set(nbr, mode="drop")
+    greedy = _contacts._partner_table(nbr, colour, _contacts.MAX_COLORS)
     delta = int(np.max(np.sum(np.asarray(nbr) < n, axis=1)))
     assert colours_used(greedy, n) > delta
     kempe = jax.jit(_contacts._kempe, static_argnums=2)(greedy, jnp.int32(delta), 4096)
