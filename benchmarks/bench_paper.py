@@ -8,7 +8,8 @@ against itself run one member at a time -- all in one process.
    state; the work (contacts per colour, capacity) per chunk;
 2. ``jax.vmap`` of ``rollout`` over B (mu, eps) sets against the same runs one
    after another (throughput ratio), and whether the members equal their single
-   runs;
+   runs (the loop with the default solve over the particles taking part, the batch
+   dense, ``Solver(compact=1.0)``: under ``vmap`` its ``cond`` would run both branches);
 3. ``jax.grad`` of a scalar of a rollout against the forward run, and the
    compiled temporary memory of the gradient for 10^2, 10^3, 10^4 steps;
 4. ``tol`` that leaves about 3 sweeps per step under a cap of 100, against a fixed
@@ -73,6 +74,12 @@ def fall(args):
     row(f"fall {t_end} s, CD dt 2e-5 20 sweeps", f"{t_cd:.2f} s",
         f"v_cm {v_cd:.3f} m/s; first call {first:.1f} s (compilation {first - t_cd:.1f} s)")
     row("CD / ED time", f"{t_cd / t_ed:.1f}x", "goal <= 10x, stretch <= 3x")
+    dense = solver.replace(compact=1.0)          # every slot in every sweep: the solve before session 11
+    jg.simulate(scene, params, state, dense, t_end, record=("states",))
+    t_dense, (fin_d, _) = timed(jg.simulate, scene, params, state, dense, t_end, record=("states",))
+    row(f"fall {t_end} s, CD dense (Solver(compact=1.0))", f"{t_dense:.2f} s",
+        f"v_cm {float(np.mean(np.asarray(fin_d.v)[:, 1])):.3f} m/s; {t_dense / t_ed:.1f}x ED; "
+        f"the solve over the particles taking part is {t_dense / t_cd:.2f}x faster")
     n_slots = int(fin.contacts.partner.size) + len(scene.walls.present()) * scene.n
     row("CD work per sweep", f"{n_slots} slots", f"contacts carrying an impulse at the end: see info; "
         f"mean sweeps {info['mean_sweeps']:.1f}")
@@ -97,8 +104,10 @@ def batch(args):
         states = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(a), (b,) + jnp.shape(a)), state)
         states = jg.init_contacts(scene, states, solver)
         one = jax.tree_util.tree_map(lambda a: a[0], states)
+        # each at its best: a vmapped cond runs both branches, so the batch solves dense
         run = jax.jit(lambda p, s: jg.rollout(scene, p, s, solver, n_steps)[0].x)
-        vrun = jax.jit(jax.vmap(lambda p, s: jg.rollout(scene, p, s, solver, n_steps)[0].x))
+        vsolver = solver.replace(compact=1.0)
+        vrun = jax.jit(jax.vmap(lambda p, s: jg.rollout(scene, p, s, vsolver, n_steps)[0].x))
         members = [jax.tree_util.tree_map(lambda a: a[i], batch_params) for i in range(b)]
         run(members[0], one).block_until_ready()
         vrun(batch_params, states).block_until_ready()

@@ -300,6 +300,8 @@ def prepare(loss, scene, params, state, solver, t_end, *, wrt, ensemble=None, mo
 
     friction = bool(_FRICTION & set(wrt)) or friction_on(solver, params)
     solver = solver.replace(friction=friction)
+    if batched and solver.compact is None:
+        solver = solver.replace(compact=1.0)     # the members are vmapped: a cond would run both branches
     if batched:
         if not isinstance(state.contacts, ContactCache):
             state = init_contacts(scene, state.replace(t=t0), solver)

@@ -15,10 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _contacts
+from . import _active, _contacts
 from ._contacts import ContactCache, allocate, rebuild_if_needed, relative_spread
 from ._record import step_observables
-from ._solver import (Contacts, Solution, compensated, gauss_seidel, pair_contacts, slot_impulse, two_sum,
+from ._solver import (Contacts, Solution, compensated, pair_contacts, slot_impulse, two_sum,
                       wall_contacts)
 from ._types import Params, Scene, Solver, State
 from ._validate import is_concrete, prepare
@@ -128,11 +128,19 @@ def start_velocities(scene: Scene, state: State, solver: Solver, friction: bool,
 
 def solve_impulses(scene: Scene, params: Params, state: State, solver: Solver, friction: bool,
                    prep: Prepared) -> Solution:
-    """Stage 2: the Gauss-Seidel sweeps from the start velocities (``start_velocities``)."""
+    """Stage 2: the Gauss-Seidel sweeps from the start velocities (``start_velocities``), over
+    the particles that take part when they fit ``Solver.compact`` (``_active.solve``)."""
     v0, w0 = start_velocities(scene, state, solver, friction, prep)
-    sol = gauss_seidel(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
-                       solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt, solver.accelerate)
+    sol = _active.solve(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
+                        solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt, solver.accelerate,
+                        _active.capacity(solver.compact, state.x.shape[0]), _screen_margin(scene))
     return sol if friction else sol._replace(omega=state.omega)
+
+
+def _screen_margin(scene: Scene):
+    """``_active.SCREEN_MARGIN`` sqrt(|g| d_max), m/s."""
+    g = math.hypot(*scene.gravity)
+    return _active.SCREEN_MARGIN * math.sqrt(g) * jnp.sqrt(2 * jnp.max(scene.radius))
 
 
 def advance_state(scene: Scene, state: State, solver: Solver, prep: Prepared, sol: Solution):

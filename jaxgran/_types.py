@@ -217,6 +217,14 @@ class Solver:
               its neighbour-list rebuild compiles about 1.5 s longer), or ``None``:
               "lattice" for a hexagonal packing of at least 1000 spheres, else
               "greedy".  Decided when the contact buffers are sized.
+    compact:  capacity of the solve over the particles that take part in a step
+              (a contact in its solve), as a fraction of all particles, in (0, 1]:
+              when they fit, the sweeps run over them alone (on the paper's fall
+              about half the particles take part, and a sweep costs half); when they
+              do not, or the small system missed a candidate, the step is solved
+              dense, so the result never depends on it (``jaxgran._active``).  1
+              always solves dense; ``None``: 0.5 for at least 1000 particles, else 1.
+              Under ``jax.vmap`` both branches run: batched runs should set 1.
     """
 
     dt: float = static(default=1e-5)
@@ -230,6 +238,7 @@ class Solver:
     max_per_cell: Optional[int] = static(default=None)
     max_colors: Optional[int] = static(default=None)
     colouring: Optional[str] = static(default=None)
+    compact: Optional[float] = static(default=None)
 
     def __post_init__(self):
         for name, typ in (("dt", float), ("tol", float), ("overlap_relax", float)):
@@ -261,6 +270,12 @@ class Solver:
             raise TypeError(f"Solver.accelerate must be True or False, got {self.accelerate!r}")
         if self.colouring is not None and self.colouring not in COLOURINGS:
             raise ValueError(f"Solver.colouring must be one of {COLOURINGS} or None, got {self.colouring!r}")
+        if self.compact is not None:
+            if isinstance(self.compact, bool) or not isinstance(self.compact, (int, float)):
+                raise TypeError(f"Solver.compact must be a number in (0, 1] or None, got {self.compact!r}")
+            if not 0 < self.compact <= 1:
+                raise ValueError(f"Solver.compact must be in (0, 1] or None, got {self.compact!r}")
+            object.__setattr__(self, "compact", float(self.compact))
         if self.friction is not None and not isinstance(self.friction, bool):
             raise TypeError(f"Solver.friction must be True, False or None, got {self.friction!r}")
 

@@ -1,0 +1,130 @@
+"""The Gauss-Seidel solve restricted to the particles that take part in the step.
+
+A dense sweep visits every slot, colours x particles, although in a flowing pile only
+some particles have a contact that can take an impulse in the step (on the paper's fall
+a third of the 1562 on average, at most two thirds).  ``solve`` gathers those particles,
+at most ``capacity`` of them, into a small system, runs the very same sweeps on it
+(``_solver.gauss_seidel``: no scatter inside a pass) and scatters the result back: one
+gather and one scatter per step instead of per pass.
+
+A particle takes part when it has an impact, or a candidate whose gap could close within
+the step at its start velocity approaching ``margin`` faster (``taking_part``).  A slot
+between two particles that do not take part keeps no impulse in the dense solve either
+(their velocities do not change, and its gap stays open by ``margin`` dt), so the small
+system can miss only slots at its border, where a neighbour's impulse closed a gap
+faster than the margin.  After the solve every slot left out is checked at the end
+velocities (``_missed``); if one would take an impulse, or if more particles take part
+than ``capacity``, the step is solved dense.  So nothing is ever dropped: the capacity
+and the margin set the cost, not the result.  Both fall-backs are ``lax.cond``: under
+``jax.vmap`` a ``cond`` becomes a select that runs both branches, so batched runs
+should set ``Solver(compact=1.0)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+from ._solver import Solution, gauss_seidel
+
+__all__ = ["solve", "capacity", "taking_part", "COMPACT_MIN_N", "COMPACT_FRACTION", "SCREEN_MARGIN"]
+
+COMPACT_MIN_N = 1000
+"""Below this many particles ``Solver(compact=None)`` solves dense: a small scene's solve
+costs little, and the small system's program compiles about as long again."""
+
+COMPACT_FRACTION = 0.4
+"""The capacity of ``Solver(compact=None)`` as a fraction of the particles (at least
+``COMPACT_MIN_N``)."""
+
+SCREEN_MARGIN = 0.1
+"""The approach speed a slot is screened with, in units of sqrt(|g| d_max) (0.0099 m/s on
+the paper's pile): within a step, impacts change neighbours' velocities by about this."""
+
+
+def capacity(compact: float | None, n: int) -> int:
+    """Particles the small system holds for ``Solver.compact`` and N = ``n`` particles
+    (a multiple of 64); ``n`` means the solve is dense."""
+    fraction = compact if compact is not None else (COMPACT_FRACTION if n >= COMPACT_MIN_N else 1.0)
+    k = 64 * math.ceil(fraction * n / 64)
+    return n if k >= n else k
+
+
+def _normal_velocity(c, vel, pair):
+    """(C, N) normal relative velocity of each slot (pairs) or its particle (walls), m/s."""
+    return jnp.sum((vel - vel[c.partner] if pair else vel[None]) * c.n, axis=-1)
+
+
+def taking_part(pairs, walls, vel, dt, margin):
+    """(N,) bool: the particles with an impact, or with a candidate whose gap could close
+    within the step at its start velocities (``vel``) approaching ``margin`` m/s faster."""
+    def screened(c, pair):
+        un = _normal_velocity(c, vel, pair)
+        return c.impact | (c.near & (c.gap + dt * (jnp.minimum(un, c.un0) - margin) < 0))
+    part = jnp.any(screened(pairs, True), axis=0)
+    if walls is not None:
+        part = part | jnp.any(screened(walls, False), axis=0)
+    return part
+
+
+def _missed(c, part, vel, v_split, relax, dt, pair):
+    """Whether a slot left out of the small system would take an impulse at the end
+    velocities ``vel`` and ``v_split``: a lasting contact closing faster than its gap
+    allows, or a candidate the overlap correction would push apart."""
+    outside = c.near & ~(part[None, :] & part[c.partner] if pair else part[None, :])
+    un = _normal_velocity(c, vel, pair)
+    gap_end = c.gap + 0.5 * dt * (c.un0 + un)
+    target = -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
+    pushed = target - _normal_velocity(c, v_split, pair) > 0
+    closing = c.valid & (c.target_n - un > 0)
+    return jnp.any(outside & (pushed | closing))
+
+
+def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt,
+          accelerate=False, capacity=None, margin=0.0):
+    """``_solver.gauss_seidel`` (same arguments and ``Solution``), over the particles that
+    take part only (``taking_part``, screened with ``margin`` m/s), when they are at most
+    ``capacity``; dense otherwise, or when a slot left out would take an impulse.
+    ``capacity`` None or >= N: dense."""
+    n = vel.shape[0]
+    dense = lambda: gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction,
+                                 relax, dt, accelerate)
+    if capacity is None or capacity >= n:
+        return dense()
+    part = taking_part(pairs, walls, vel, dt, margin)
+    fits = jnp.sum(part, dtype=jnp.int32) <= capacity
+
+    def small():
+        idx = jnp.nonzero(part, size=capacity, fill_value=n)[0].astype(jnp.int32)
+        here = jnp.arange(capacity, dtype=jnp.int32)
+        local = jnp.full((n,), capacity, jnp.int32).at[idx].set(here, mode="drop")
+        # the padding repeats a real particle (finite masses and normals: no NaN in a
+        # gradient), takes part in nothing and is dropped on the way back
+        src = jnp.minimum(idx, n - 1)
+        columns = lambda a: jnp.take(a, src, axis=1)
+        rows = lambda a: jnp.take(a, src, axis=0)
+        cp = jax.tree_util.tree_map(columns, pairs)
+        other = local[jnp.minimum(cp.partner, n - 1)]
+        inside = (idx < n)[None, :] & (other < capacity)
+        cp = cp._replace(partner=jnp.where(inside, other, here[None, :]), valid=cp.valid & inside,
+                         near=cp.near & inside)
+        cw = None
+        if walls is not None:
+            cw = jax.tree_util.tree_map(columns, walls)
+            real = (idx < n)[None, :]
+            cw = cw._replace(partner=jnp.broadcast_to(here, cw.partner.shape), valid=cw.valid & real,
+                             near=cw.near & real)
+        sol = gauss_seidel(rows(vel), rows(omg), cp, cw, tuple(columns(a) for a in warm), params, rows(mass),
+                           rows(radius), q, sweeps, tol, friction, relax, dt, accelerate)
+        back = lambda full, a: full.at[idx].set(a, mode="drop")
+        out = Solution(back(vel, sol.vel), back(omg, sol.omega), back(jnp.zeros_like(vel), sol.v_split),
+                       tuple(jnp.zeros_like(w).at[:, idx].set(a, mode="drop") for w, a in zip(warm, sol.impulses)),
+                       sol.residual, sol.sweeps)
+        missed = _missed(pairs, part, out.vel, out.v_split, relax, dt, True)
+        if walls is not None:
+            missed = missed | _missed(walls, part, out.vel, out.v_split, relax, dt, False)
+        return jax.lax.cond(missed, lambda: dense(), lambda: out)
+
+    return jax.lax.cond(fits, small, dense)

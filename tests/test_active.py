@@ -1,0 +1,136 @@
+"""The solve over the particles that take part (``Solver.compact``): the same result as
+the dense solve, whichever branch a step takes, and nothing dropped."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from jaxgran import _active, _step, _solver
+from jaxgran.scenes import falling_pile
+
+DT = 2e-5
+SOLVER = jg.Solver(dt=DT, sweeps=10, compact=1.0)
+
+
+def prepared(scene, params, state, solver=SOLVER):
+    """(start velocities, spins, pair slots, wall slots, warm start) of one step."""
+    state = jg.init_contacts(scene, state, solver)
+    prep = _step.prepare_contacts(scene, params, state, solver, True)
+    v0, w0 = _step.start_velocities(scene, state, solver, True, prep)
+    return v0, w0, prep.pairs, prep.walls, prep.warm
+
+
+def solved(scene, params, args, capacity, margin, solver=SOLVER):
+    kw = dict(q=scene.q, sweeps=solver.sweeps, tol=0.0, friction=True, relax=solver.overlap_relax, dt=DT)
+    v0, w0, pairs, walls, warm = args
+    dense = _solver.gauss_seidel(v0, w0, pairs, walls, warm, params, scene.mass, scene.radius, **kw)
+    small = _active.solve(v0, w0, pairs, walls, warm, params, scene.mass, scene.radius, **kw,
+                          capacity=capacity, margin=margin)
+    return dense, small
+
+
+def assert_same(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@functools.lru_cache(maxsize=None)
+def falling_400():
+    """A 400-sphere pile 2 ms after the bottom is removed (lattice start, random velocities)."""
+    scene, params, state = falling_pile("b", n=400, relaxed=False)
+    final, _ = jg.simulate(scene, params, state, SOLVER, 2e-3, progress=False)
+    return scene, params, final
+
+
+def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
+    scene, params, state = falling_400()
+    args = prepared(scene, params, state)
+    margin = 0.01
+    part = _active.taking_part(args[2], args[3], args[0], DT, margin)
+    assert 0 < int(jnp.sum(part)) <= 256 < scene.n   # the small branch is the one taken
+    dense, small = solved(scene, params, args, 256, margin)
+    assert not bool(_active._missed(args[2], part, dense.vel, dense.v_split, SOLVER.overlap_relax, DT, True))
+    assert_same(dense, small)
+
+
+def test_more_particles_than_the_capacity_are_solved_dense():
+    scene, params, state = falling_400()
+    args = prepared(scene, params, state)
+    assert int(jnp.sum(_active.taking_part(args[2], args[3], args[0], DT, 0.01))) > 16
+    dense, small = solved(scene, params, args, 16, 0.01)
+    assert_same(dense, small)
+
+
+def row_of_three(gap):
+    """Sphere 0 strikes sphere 1 at 1 m/s; sphere 2 rests ``gap`` beyond sphere 1, which
+    free flight does not close, but sphere 1 after the impact does."""
+    r = 5e-4
+    x = jnp.array([[0.0, 0.0], [2 * r - 1e-9, 0.0], [4 * r + gap, 0.0]])
+    v = jnp.array([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    scene = jg.Scene(radius=jnp.full(3, r), mass=jnp.full(3, 1e-3), walls=jg.Walls(), gravity=(0.0, 0.0))
+    params = jg.Params(eps=1.0, mu=0.0, beta0=-1.0)
+    return scene, params, jg.State(x=x, v=v, omega=jnp.zeros(3))
+
+
+def test_a_neighbour_struck_within_the_step_sends_the_step_to_the_dense_solve():
+    scene, params, state = row_of_three(gap=5e-6)     # 1 m/s closes 5 um in a quarter of a step
+    args = prepared(scene, params, state)
+    part = _active.taking_part(args[2], args[3], args[0], DT, 0.0)
+    assert np.asarray(part).tolist() == [True, True, False]
+    dense, small = solved(scene, params, args, 2, 0.0)
+    assert float(dense.vel[2, 0]) > 0.1                # the dense solve passes the blow on
+    assert bool(_active._missed(args[2], part, *_small_only(scene, params, args), SOLVER.overlap_relax, DT, True))
+    assert_same(dense, small)
+
+
+def _small_only(scene, params, args):
+    """(vel, v_split) of the small system alone: spheres 0 and 1, sphere 2 left out."""
+    v0, w0, pairs, walls, warm = args
+    keep = np.array([True, True, False])
+    vel = np.asarray(v0).copy()
+    inner = jax.tree_util.tree_map(lambda a: a, pairs)
+    inside = keep[None, :] & keep[np.asarray(pairs.partner)]
+    inner = inner._replace(valid=pairs.valid & inside, near=pairs.near & inside)
+    sol = _solver.gauss_seidel(v0, w0, inner, walls, warm, params, scene.mass, scene.radius, q=scene.q,
+                               sweeps=SOLVER.sweeps, tol=0.0, friction=True, relax=SOLVER.overlap_relax, dt=DT)
+    assert abs(float(sol.vel[2, 0]) - vel[2, 0]) == 0.0   # sphere 2 never moved in it
+    return sol.vel, sol.v_split
+
+
+def test_a_run_with_the_small_system_equals_the_dense_run():
+    scene, params, state = falling_pile("b", n=400, relaxed=False)
+    runs = [jg.simulate(scene, params, state, SOLVER.replace(compact=f), 4e-3, progress=False)[0] for f in (1.0, 0.5)]
+    assert_same((runs[0].x, runs[0].v, runs[0].omega), (runs[1].x, runs[1].v, runs[1].omega))
+
+
+def test_the_gradient_through_the_small_system_equals_the_dense_gradient():
+    scene, params, state = falling_400()
+    args = prepared(scene, params, state)
+
+    def height(mu_wall, capacity):
+        p = params.replace(mu_wall=mu_wall, mu=mu_wall)
+        v0, w0, pairs, walls, warm = args
+        sol = _active.solve(v0, w0, pairs, walls, warm, p, scene.mass, scene.radius, scene.q, SOLVER.sweeps, 0.0,
+                            True, SOLVER.overlap_relax, DT, capacity=capacity, margin=0.01)
+        return jnp.mean(sol.vel[:, 1]) + jnp.mean(sol.omega ** 2)
+
+    g = [jax.grad(height)(jnp.float32(0.5), k) for k in (scene.n, 256)]
+    assert float(g[0]) != 0.0
+    np.testing.assert_allclose(float(g[1]), float(g[0]), rtol=1e-6)
+
+
+def test_the_default_capacity_solves_small_scenes_dense():
+    assert _active.capacity(None, 400) == 400
+    assert _active.capacity(None, 1562) == 640            # 0.4 of the particles, in multiples of 64
+    assert _active.capacity(1.0, 5000) == 5000
+    assert _active.capacity(0.5, 100) == 64
+
+
+@pytest.mark.parametrize("bad, error", [(0.0, ValueError), (1.5, ValueError), (True, TypeError), ("half", TypeError)])
+def test_a_bad_compact_fraction_is_rejected_by_name(bad, error):
+    with pytest.raises(error, match="compact"):
+        jg.Solver(compact=bad)
