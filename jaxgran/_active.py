@@ -13,9 +13,11 @@ between two particles that do not take part keeps no impulse in the dense solve 
 (their velocities do not change, and its gap stays open by ``margin`` dt), so the small
 system can miss only slots at its border, where a neighbour's impulse closed a gap
 faster than the margin.  After the solve every slot left out is checked at the end
-velocities (``_missed``); if one would take an impulse, or if more particles take part
-than ``capacity``, the step is solved dense.  So nothing is ever dropped: the capacity
-and the margin set the cost, not the result.  Both fall-backs are ``lax.cond``: under
+velocities (``_left_out``); if one would take an impulse, the step is solved again with
+those slots' particles added (``RETRIES`` times), and then dense; a step with more
+particles taking part than ``capacity`` is solved dense.  So nothing is ever dropped:
+the capacity and the margin set the cost, not which contacts are solved.
+``Solution.swept`` counts the particles the sweeps ran over, every attempt included.  Both fall-backs are ``lax.cond``: under
 ``jax.vmap`` a ``cond`` becomes a select that runs both branches, so batched runs
 should set ``Solver(compact=1.0)``.
 """
@@ -69,37 +71,44 @@ def taking_part(pairs, walls, vel, dt, margin):
     return part
 
 
-def _missed(c, part, vel, v_split, relax, dt, pair):
-    """Whether a slot left out of the small system would take an impulse at the end
-    velocities ``vel`` and ``v_split``: a lasting contact closing faster than its gap
-    allows, or a candidate the overlap correction would push apart."""
+def _left_out(c, part, vel, v_split, relax, dt, pair):
+    """(N,) bool: the particles with a slot left out of the small system that would take
+    an impulse at the end velocities ``vel`` and ``v_split`` -- a lasting contact closing
+    faster than its gap allows, or a candidate the overlap correction would push apart
+    (both ends of a pair are marked: its two slots compute the same numbers)."""
     outside = c.near & ~(part[None, :] & part[c.partner] if pair else part[None, :])
     un = _normal_velocity(c, vel, pair)
     gap_end = c.gap + 0.5 * dt * (c.un0 + un)
     target = -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
     pushed = target - _normal_velocity(c, v_split, pair) > 0
     closing = c.valid & (c.target_n - un > 0)
-    return jnp.any(outside & (pushed | closing))
+    return jnp.any(outside & (pushed | closing), axis=0)
+
+
+RETRIES = 1
+"""Times a step whose small system left out a slot that would take an impulse is solved
+again with those slots' particles added, before it is solved dense."""
 
 
 def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt,
           accelerate=False, capacity=None, margin=0.0):
     """``_solver.gauss_seidel`` (same arguments and ``Solution``), over the particles that
     take part only (``taking_part``, screened with ``margin`` m/s), when they are at most
-    ``capacity``; dense otherwise, or when a slot left out would take an impulse.
-    ``capacity`` None or >= N: dense."""
+    ``capacity``; dense otherwise, or when a slot left out would take an impulse after
+    ``RETRIES`` more attempts.  ``capacity`` None or >= N: dense."""
     n = vel.shape[0]
     dense = lambda: gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction,
                                  relax, dt, accelerate)
     if capacity is None or capacity >= n:
         return dense()
     part = taking_part(pairs, walls, vel, dt, margin)
-    fits = jnp.sum(part, dtype=jnp.int32) <= capacity
 
-    def small():
-        idx = jnp.nonzero(part, size=capacity, fill_value=n)[0].astype(jnp.int32)
-        here = jnp.arange(capacity, dtype=jnp.int32)
-        local = jnp.full((n,), capacity, jnp.int32).at[idx].set(here, mode="drop")
+    def small(part, k):
+        """The solution over the particles ``part`` (at most ``k``), and the particles it
+        wrongly left out."""
+        idx = jnp.nonzero(part, size=k, fill_value=n)[0].astype(jnp.int32)
+        here = jnp.arange(k, dtype=jnp.int32)
+        local = jnp.full((n,), k, jnp.int32).at[idx].set(here, mode="drop")
         # the padding repeats a real particle (finite masses and normals: no NaN in a
         # gradient), takes part in nothing and is dropped on the way back
         src = jnp.minimum(idx, n - 1)
@@ -107,7 +116,7 @@ def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, fr
         rows = lambda a: jnp.take(a, src, axis=0)
         cp = jax.tree_util.tree_map(columns, pairs)
         other = local[jnp.minimum(cp.partner, n - 1)]
-        inside = (idx < n)[None, :] & (other < capacity)
+        inside = (idx < n)[None, :] & (other < k)
         cp = cp._replace(partner=jnp.where(inside, other, here[None, :]), valid=cp.valid & inside,
                          near=cp.near & inside)
         cw = None
@@ -121,10 +130,19 @@ def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, fr
         back = lambda full, a: full.at[idx].set(a, mode="drop")
         out = Solution(back(vel, sol.vel), back(omg, sol.omega), back(jnp.zeros_like(vel), sol.v_split),
                        tuple(jnp.zeros_like(w).at[:, idx].set(a, mode="drop") for w, a in zip(warm, sol.impulses)),
-                       sol.residual, sol.sweeps)
-        missed = _missed(pairs, part, out.vel, out.v_split, relax, dt, True)
+                       sol.residual, sol.sweeps, sol.swept)
+        missed = _left_out(pairs, part, out.vel, out.v_split, relax, dt, True)
         if walls is not None:
-            missed = missed | _missed(walls, part, out.vel, out.v_split, relax, dt, False)
-        return jax.lax.cond(missed, lambda: dense(), lambda: out)
+            missed = missed | _left_out(walls, part, out.vel, out.v_split, relax, dt, False)
+        return out, missed
 
-    return jax.lax.cond(fits, small, dense)
+    def fitted(part, retries):
+        return jax.lax.cond(jnp.sum(part, dtype=jnp.int32) <= capacity, lambda: attempt(part, retries), dense)
+
+    def attempt(part, retries):
+        out, missed = small(part, capacity)
+        again = dense if retries == 0 else (lambda: fitted(part | missed, retries - 1))
+        spent = lambda: (lambda s: s._replace(swept=s.swept + out.swept))(again())   # the work of both counts
+        return jax.lax.cond(jnp.any(missed), spent, lambda: out)
+
+    return fitted(part, RETRIES)

@@ -33,12 +33,14 @@ def _interval(scene, params, state, solver, friction, record, k):
             "residual": jnp.maximum(worst["residual"], info["residual"]),
             "n_contacts": info["n_contacts"],
             "sweeps": worst["sweeps"] + info["sweeps"],
+            "swept": worst["swept"] + info["swept"].astype(z.dtype),   # a float: N x steps outgrows int32
         }
         return (st, accumulate(bins, obs), worst), None
 
     z = jnp.zeros((), state.x.dtype)
     worst0 = {"overflow": jnp.zeros((), jnp.int32), "max_overlap": z, "residual": z,
-              "n_contacts": jnp.zeros((), jnp.int32), "sweeps": jnp.zeros((), jnp.int32)}
+              "n_contacts": jnp.zeros((), jnp.int32), "sweeps": jnp.zeros((), jnp.int32),
+              "swept": z}
     bins0 = empty_bins(record, scene, state.x.dtype, state.contacts)
     (state, bins, worst), _ = jax.lax.scan(body, (state, bins0, worst0), None, length=k)
     if "contacts" in record:
@@ -52,7 +54,9 @@ def rollout(scene: Scene, params: Params, state: State, solver: Solver, n_steps:
 
     ``info``: ``overflow`` (OR of every step's bits), ``max_overlap`` (m) and
     ``residual`` (m/s), the worst over the run, ``n_contacts`` at the end and
-    ``mean_sweeps`` (sweeps per step; below ``solver.sweeps`` when ``tol`` stops early).
+    ``mean_sweeps`` (sweeps per step; below ``solver.sweeps`` when ``tol`` stops early) and
+    ``mean_swept`` (particles the sweeps ran over per step: N when solved dense, fewer
+    in the small system of ``Solver.compact``, both when a step fell back).
 
     The function to ``jit``, ``vmap`` (over ``params`` and ``state``) and
     differentiate (``jax.grad``).  ``state.contacts`` must be allocated
@@ -91,7 +95,8 @@ def rollout(scene: Scene, params: Params, state: State, solver: Solver, n_steps:
     final, (rec, worst) = jax.lax.scan(interval, state, None, length=n_steps // every)
     info = {"overflow": _or_reduce(worst["overflow"]),
             "max_overlap": jnp.max(worst["max_overlap"]), "residual": jnp.max(worst["residual"]),
-            "n_contacts": worst["n_contacts"][-1], "mean_sweeps": jnp.sum(worst["sweeps"]) / max(n_steps, 1)}
+            "n_contacts": worst["n_contacts"][-1], "mean_sweeps": jnp.sum(worst["sweeps"]) / max(n_steps, 1),
+            "mean_swept": jnp.sum(worst["swept"]) / max(n_steps, 1)}
     return final, rec, info
 
 

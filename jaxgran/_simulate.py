@@ -88,7 +88,8 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
     ``t`` and ``t_bins`` and the requested fields, plus ``info``
     (``max_overlap``, the worst overlap in m, and ``wall_time_s``, as for every
     engine; ``max_residual`` in m/s, ``regrowths``, ``max_substeps`` (the most
-    sub-steps per step) and ``mean_sweeps`` per step); the layout is
+    sub-steps per step), ``mean_sweeps`` per step and ``mean_swept``, the particles
+    the sweeps ran over per step: N dense, fewer with ``Solver.compact``); the layout is
     ``jaxgran._run``'s, the same as ``jaxgran.ed.simulate``'s.  ``final_state.t`` is a float64 NumPy scalar, counted in steps
     (see below), ``final_state.contacts`` the contact cache.
 
@@ -122,7 +123,7 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         checkpoint = _checkpointer(checkpoint, checkpoint_every, clock, k_every, float(t_end), solver.dt, dtype)
     bar = _progress.bar(n_steps, progress, desc="jaxgran.simulate", unit="step")
     wall_start = time.perf_counter()
-    chunks, regrow, done, sweeps_done = [], 0, 0, 0.0
+    chunks, regrow, done, sweeps_done, swept = [], 0, 0, 0.0, 0.0
     start_state = state
     worst_overlap, worst_res = 0.0, 0.0
     subs, most_subs, sub_steps, floor = 1, 1, 0, 1
@@ -154,6 +155,7 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
             start_state = start_state.replace(contacts=allocate_members(scene, start_state, sub, bits))
             continue
         sweeps_done += float(info["mean_sweeps"]) * k * k_every * subs
+        swept += float(info["mean_swept"]) * k * k_every * subs
         sub_steps += k * k_every * subs
         worst_overlap = max(worst_overlap, float(info["max_overlap"]))
         worst_res = max(worst_res, float(info["residual"]))
@@ -174,6 +176,7 @@ def simulate(scene: Scene, params: Params, state: State, solver: Solver, t_end: 
         checkpoint(start_state, n_int, final=True)
     info = {"max_overlap": worst_overlap, "wall_time_s": time.perf_counter() - wall_start,
             "max_residual": worst_res, "regrowths": regrow, "mean_sweeps": sweeps_done / max(sub_steps, 1),
+            "mean_swept": swept / max(sub_steps, 1),
             "max_substeps": most_subs}
     warn_if_inaccurate(info, scene.radius, solver.dt)
     states, bins = _run.join_chunks(chunks, record, state, scene.radius.shape[0])

@@ -220,6 +220,7 @@ class Solution(NamedTuple):
     impulses: tuple      # (pn, pt, wall_pn, wall_pt): pair (C, N) and wall (W, N) slot impulses, N s
     residual: jax.Array  # largest velocity correction of the last sweep, m/s
     sweeps: jax.Array    # sweeps done (int32)
+    swept: jax.Array     # particles the sweeps ran over (int32): N, or less in a small system (``_active``)
 
 
 def _pass(vel, omg, v_split, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, relax, dt, pair):
@@ -346,4 +347,4 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
     else:
         out, _ = jax.lax.scan(lambda c, _: (sweep(c), None), init, None, length=sweeps)
     (vel, omg, v_split), imp, _, res, k = out[:5]
-    return Solution(vel, omg, v_split, imp, res, k)
+    return Solution(vel, omg, v_split, imp, res, k, jnp.asarray(vel.shape[0], jnp.int32))

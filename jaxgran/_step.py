@@ -185,6 +185,7 @@ def advance_state(scene: Scene, state: State, solver: Solver, prep: Prepared, so
         "max_overlap": jnp.maximum(overlap, 0),
         "residual": sol.residual,
         "sweeps": sol.sweeps,
+        "swept": sol.swept,
         "overflow": overflow.astype(jnp.int32),
         "rebuilt": prep.rebuilt,
     }

@@ -34,7 +34,10 @@ def solved(scene, params, args, capacity, margin, solver=SOLVER):
 
 
 def assert_same(a, b):
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+    """Equal bit for bit (for solutions: all but ``swept``, the work done)."""
+    if isinstance(a, _solver.Solution):
+        a, b = a._replace(swept=None), b._replace(swept=None)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
@@ -53,7 +56,7 @@ def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
     part = _active.taking_part(args[2], args[3], args[0], DT, margin)
     assert 0 < int(jnp.sum(part)) <= 256 < scene.n   # the small branch is the one taken
     dense, small = solved(scene, params, args, 256, margin)
-    assert not bool(_active._missed(args[2], part, dense.vel, dense.v_split, SOLVER.overlap_relax, DT, True))
+    assert not bool(_active._left_out(args[2], part, dense.vel, dense.v_split, SOLVER.overlap_relax, DT, True).any())
     assert_same(dense, small)
 
 
@@ -83,7 +86,7 @@ def test_a_neighbour_struck_within_the_step_sends_the_step_to_the_dense_solve():
     assert np.asarray(part).tolist() == [True, True, False]
     dense, small = solved(scene, params, args, 2, 0.0)
     assert float(dense.vel[2, 0]) > 0.1                # the dense solve passes the blow on
-    assert bool(_active._missed(args[2], part, *_small_only(scene, params, args), SOLVER.overlap_relax, DT, True))
+    assert bool(_active._left_out(args[2], part, *_small_only(scene, params, args), SOLVER.overlap_relax, DT, True).any())
     assert_same(dense, small)
 
 
@@ -105,6 +108,14 @@ def test_a_run_with_the_small_system_equals_the_dense_run():
     scene, params, state = falling_pile("b", n=400, relaxed=False)
     runs = [jg.simulate(scene, params, state, SOLVER.replace(compact=f), 4e-3, progress=False)[0] for f in (1.0, 0.5)]
     assert_same((runs[0].x, runs[0].v, runs[0].omega), (runs[1].x, runs[1].v, runs[1].omega))
+
+
+def test_the_particles_swept_per_step_are_reported():
+    scene, params, state = falling_pile("b", n=400, relaxed=False)
+    swept = [jg.simulate(scene, params, state, SOLVER.replace(compact=f), 2e-3, progress=False)[1]["info"]["mean_swept"]
+             for f in (1.0, 0.5)]
+    assert swept[0] == scene.n
+    assert 0 < swept[1] < scene.n
 
 
 def test_the_gradient_through_the_small_system_equals_the_dense_gradient():
