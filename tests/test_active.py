@@ -125,7 +125,7 @@ def test_the_gradient_through_the_small_system_equals_the_dense_gradient():
     def height(mu_wall, capacity):
         p = params.replace(mu_wall=mu_wall, mu=mu_wall)
         v0, w0, pairs, walls, warm = args
-        sol = _active.solve(v0, w0, pairs, walls, warm, p, scene.mass, scene.radius, scene.q, SOLVER.sweeps, 0.0,
+        sol = _active.solve(v0, w0, pairs, walls, warm, p, scene.mass, scene.radius, scene.q, 3, 0.0,
                             True, SOLVER.overlap_relax, DT, capacity=capacity, margin=0.01)
         return jnp.mean(sol.vel[:, 1]) + jnp.mean(sol.omega ** 2)
 
