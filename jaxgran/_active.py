@@ -71,18 +71,23 @@ def taking_part(pairs, walls, vel, dt, margin):
     return part
 
 
-def _left_out(c, part, vel, v_split, relax, dt, pair):
-    """(N,) bool: the particles with a slot left out of the small system that would take
-    an impulse at the end velocities ``vel`` and ``v_split`` -- a lasting contact closing
-    faster than its gap allows, or a candidate the overlap correction would push apart
-    (both ends of a pair are marked: its two slots compute the same numbers)."""
-    outside = c.near & ~(part[None, :] & part[c.partner] if pair else part[None, :])
-    un = _normal_velocity(c, vel, pair)
+def _left_out(c, part, vel_in, vel, v_split, relax, dt):
+    """(N,) bool: the particles outside the small system that a pair slot at its border
+    would have to pull in: at the end velocities (``vel`` and ``v_split`` of the small
+    system's particles, the start velocities ``vel_in`` of the others, which no impulse
+    reached) a lasting contact closing faster than its gap allows, or a candidate the
+    overlap correction would push apart.  ``c``: the small system's columns of the pair
+    slots, partners still global.  Slots with no end in the system cannot need one (the
+    screen left their gaps open by the margin), nor can wall slots."""
+    n = part.shape[0]
+    border = c.near & ~part[jnp.minimum(c.partner, n - 1)]
+    un = jnp.sum((vel[None] - vel_in[c.partner]) * c.n, axis=-1)
     gap_end = c.gap + 0.5 * dt * (c.un0 + un)
     target = -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
-    pushed = target - _normal_velocity(c, v_split, pair) > 0
+    pushed = target - jnp.sum(v_split[None] * c.n, axis=-1) > 0
     closing = c.valid & (c.target_n - un > 0)
-    return jnp.any(outside & (pushed | closing), axis=0)
+    need = border & (pushed | closing)
+    return jnp.zeros((n,), bool).at[jnp.where(need, c.partner, n)].set(True, mode="drop")
 
 
 RETRIES = 1
@@ -114,7 +119,7 @@ def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, fr
         src = jnp.minimum(idx, n - 1)
         columns = lambda a: jnp.take(a, src, axis=1)
         rows = lambda a: jnp.take(a, src, axis=0)
-        cp = jax.tree_util.tree_map(columns, pairs)
+        columns_of_pairs = cp = jax.tree_util.tree_map(columns, pairs)
         other = local[jnp.minimum(cp.partner, n - 1)]
         inside = (idx < n)[None, :] & (other < k)
         cp = cp._replace(partner=jnp.where(inside, other, here[None, :]), valid=cp.valid & inside,
@@ -131,10 +136,9 @@ def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, fr
         out = Solution(back(vel, sol.vel), back(omg, sol.omega), back(jnp.zeros_like(vel), sol.v_split),
                        tuple(jnp.zeros_like(w).at[:, idx].set(a, mode="drop") for w, a in zip(warm, sol.impulses)),
                        sol.residual, sol.sweeps, sol.swept)
-        missed = _left_out(pairs, part, out.vel, out.v_split, relax, dt, True)
-        if walls is not None:
-            missed = missed | _left_out(walls, part, out.vel, out.v_split, relax, dt, False)
-        return out, missed
+        real = (idx < n)[None, :]
+        border = columns_of_pairs._replace(near=columns_of_pairs.near & real, valid=columns_of_pairs.valid & real)
+        return out, _left_out(border, part, vel, sol.vel, sol.v_split, relax, dt)
 
     def fitted(part, retries):
         return jax.lax.cond(jnp.sum(part, dtype=jnp.int32) <= capacity, lambda: attempt(part, retries), dense)

@@ -52,11 +52,10 @@ def falling_400():
 def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
     scene, params, state = falling_400()
     args = prepared(scene, params, state)
-    margin = 0.01
-    part = _active.taking_part(args[2], args[3], args[0], DT, margin)
-    assert 0 < int(jnp.sum(part)) <= 256 < scene.n   # the small branch is the one taken
-    dense, small = solved(scene, params, args, 256, margin)
-    assert not bool(_active._left_out(args[2], part, dense.vel, dense.v_split, SOLVER.overlap_relax, DT, True).any())
+    part = _active.taking_part(args[2], args[3], args[0], DT, 0.01)
+    assert 0 < int(jnp.sum(part)) <= 256 < scene.n
+    dense, small = solved(scene, params, args, 256, 0.01)
+    assert int(small.swept) == 256                     # the small system's answer, no fall-back
     assert_same(dense, small)
 
 
@@ -65,43 +64,37 @@ def test_more_particles_than_the_capacity_are_solved_dense():
     args = prepared(scene, params, state)
     assert int(jnp.sum(_active.taking_part(args[2], args[3], args[0], DT, 0.01))) > 16
     dense, small = solved(scene, params, args, 16, 0.01)
+    assert int(small.swept) == scene.n
     assert_same(dense, small)
 
 
 def row_of_three(gap):
     """Sphere 0 strikes sphere 1 at 1 m/s; sphere 2 rests ``gap`` beyond sphere 1, which
-    free flight does not close, but sphere 1 after the impact does."""
+    free flight does not close, but sphere 1 after the impact does; sphere 3 rests far away."""
     r = 5e-4
-    x = jnp.array([[0.0, 0.0], [2 * r - 1e-9, 0.0], [4 * r + gap, 0.0]])
-    v = jnp.array([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
-    scene = jg.Scene(radius=jnp.full(3, r), mass=jnp.full(3, 1e-3), walls=jg.Walls(), gravity=(0.0, 0.0))
+    x = jnp.array([[0.0, 0.0], [2 * r - 1e-9, 0.0], [4 * r + gap, 0.0], [0.0, 10 * r]])
+    v = jnp.array([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    scene = jg.Scene(radius=jnp.full(4, r), mass=jnp.full(4, 1e-3), walls=jg.Walls(), gravity=(0.0, 0.0))
     params = jg.Params(eps=1.0, mu=0.0, beta0=-1.0)
-    return scene, params, jg.State(x=x, v=v, omega=jnp.zeros(3))
+    return scene, params, jg.State(x=x, v=v, omega=jnp.zeros(4))
 
 
-def test_a_neighbour_struck_within_the_step_sends_the_step_to_the_dense_solve():
+def test_a_neighbour_struck_within_the_step_is_pulled_into_the_small_system():
     scene, params, state = row_of_three(gap=5e-6)     # 1 m/s closes 5 um in a quarter of a step
     args = prepared(scene, params, state)
-    part = _active.taking_part(args[2], args[3], args[0], DT, 0.0)
-    assert np.asarray(part).tolist() == [True, True, False]
-    dense, small = solved(scene, params, args, 2, 0.0)
-    assert float(dense.vel[2, 0]) > 0.1                # the dense solve passes the blow on
-    assert bool(_active._left_out(args[2], part, *_small_only(scene, params, args), SOLVER.overlap_relax, DT, True).any())
+    assert np.asarray(_active.taking_part(args[2], args[3], args[0], DT, 0.0)).tolist() == [True, True, False, False]
+    dense, small = solved(scene, params, args, 3, 0.0)
+    assert float(dense.vel[2, 0]) > 0.1                # the blow passes on to sphere 2
+    assert int(small.swept) == 3 + 3                   # solved again with sphere 2 in the system
     assert_same(dense, small)
 
 
-def _small_only(scene, params, args):
-    """(vel, v_split) of the small system alone: spheres 0 and 1, sphere 2 left out."""
-    v0, w0, pairs, walls, warm = args
-    keep = np.array([True, True, False])
-    vel = np.asarray(v0).copy()
-    inner = jax.tree_util.tree_map(lambda a: a, pairs)
-    inside = keep[None, :] & keep[np.asarray(pairs.partner)]
-    inner = inner._replace(valid=pairs.valid & inside, near=pairs.near & inside)
-    sol = _solver.gauss_seidel(v0, w0, inner, walls, warm, params, scene.mass, scene.radius, q=scene.q,
-                               sweeps=SOLVER.sweeps, tol=0.0, friction=True, relax=SOLVER.overlap_relax, dt=DT)
-    assert abs(float(sol.vel[2, 0]) - vel[2, 0]) == 0.0   # sphere 2 never moved in it
-    return sol.vel, sol.v_split
+def test_a_neighbour_that_does_not_fit_sends_the_step_to_the_dense_solve():
+    scene, params, state = row_of_three(gap=5e-6)
+    args = prepared(scene, params, state)
+    dense, small = solved(scene, params, args, 2, 0.0)
+    assert int(small.swept) == 2 + 4                   # the small system, then the dense solve
+    assert_same(dense, small)
 
 
 def test_a_run_with_the_small_system_equals_the_dense_run():
