@@ -159,7 +159,7 @@ def bench(label, n, v_rms, delta, quick):
 
     # --- same solution?
     for s in (1, 200):
-        _, _, _, (pn, pt, wall_pn, wall_pt), _, _ = jax.jit(gs(s))(*gs_args)
+        pn, pt, wall_pn, wall_pt = jax.jit(gs(s))(*gs_args).impulses
         jn = np.concatenate([np.asarray(wall_pn)[slots[0]], np.asarray(pn)[slots[1]]])
         jt = np.concatenate([np.asarray(wall_pt)[slots[0]], np.asarray(pt)[slots[1]]])
         bn, bt = run_numba(cl, v0n, w0n, inv_m, inv_i, s)
