@@ -17,9 +17,13 @@ velocities (``_left_out``); if one would take an impulse, the step is solved aga
 those slots' particles added (``RETRIES`` times), and then dense; a step with more
 particles taking part than ``capacity`` is solved dense.  So nothing is ever dropped:
 the capacity and the margin set the cost, not which contacts are solved.
-``Solution.swept`` counts the particles the sweeps ran over, every attempt included.  Both fall-backs are ``lax.cond``: under
-``jax.vmap`` a ``cond`` becomes a select that runs both branches, so batched runs
-should set ``Solver(compact=1.0)``.
+``Solution.swept`` counts the particles the sweeps ran over, every attempt included.
+
+The fall-backs are ``lax.cond``s: under ``jax.vmap`` a ``cond`` becomes a select that
+runs both branches, and in reverse mode the conds cost more than the small system saves
+(a gradient through 200 steps of the paper's pile took 4.11 s against 3.53 s dense, and
+compiled in 36 s against 20 s), so vmapped and reverse-differentiated runs should set
+``Solver(compact=1.0)`` (``jaxgran.sweep`` and ``jaxgran.sensitivity`` do).
 """
 
 from __future__ import annotations

@@ -224,7 +224,10 @@ class Solver:
               do not, or the small system missed a candidate, the step is solved
               dense, so the result never depends on it (``jaxgran._active``).  1
               always solves dense; ``None``: 0.5 for at least 1000 particles, else 1.
-              Under ``jax.vmap`` both branches run: batched runs should set 1.
+              Under ``jax.vmap`` both branches run, and under ``jax.grad`` the
+              branches' residuals cost more than the small system saves: vmapped or
+              reverse-differentiated runs should set 1 (``sweep`` and ``sensitivity``
+              do).
     """
 
     dt: float = static(default=1e-5)

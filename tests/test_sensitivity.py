@@ -237,3 +237,13 @@ def test_a_time_of_impact_far_beyond_the_step_has_a_finite_derivative_in_float32
     # a root inside the step keeps its value and derivative: t = -c / b, dt/db = c / b^2
     assert float(taken(jnp.float32(-0.1))) == pytest.approx(1e-6, rel=1e-6)
     assert float(jax.grad(taken)(jnp.float32(-0.1))) == pytest.approx(1e-5, rel=1e-5)
+
+
+@pytest.mark.parametrize("mode, compact", [("reverse", 1.0), ("forward", None)])
+def test_reverse_mode_solves_dense_unless_told_otherwise(one_sphere, mode, compact):
+    # in reverse mode the compact solve's conds cost more than they save (Solver.compact)
+    from jaxgran import _sensitivity
+    loss, scene, params, state = one_sphere["problem"]
+    assert _sensitivity.prepare(loss, scene, params, state, SOLVER, T, wrt=WRT, mode=mode).plan.solver.compact == compact
+    told = SOLVER.replace(compact=0.5)
+    assert _sensitivity.prepare(loss, scene, params, state, told, T, wrt=WRT, mode=mode).plan.solver.compact == 0.5
