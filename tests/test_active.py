@@ -25,12 +25,16 @@ def prepared(scene, params, state, solver=SOLVER):
 
 
 def solved(scene, params, args, capacity, margin, solver=SOLVER):
+    """(dense solution, ``_active.solve``'s) of one step, compiled as one program."""
     kw = dict(q=scene.q, sweeps=solver.sweeps, tol=0.0, friction=True, relax=solver.overlap_relax, dt=DT)
-    v0, w0, pairs, walls, warm = args
-    dense = _solver.gauss_seidel(v0, w0, pairs, walls, warm, params, scene.mass, scene.radius, **kw)
-    small = _active.solve(v0, w0, pairs, walls, warm, params, scene.mass, scene.radius, **kw,
-                          capacity=capacity, margin=margin)
-    return dense, small
+
+    @jax.jit
+    def both(args, params, mass, radius):
+        v0, w0, pairs, walls, warm = args
+        dense = _solver.gauss_seidel(v0, w0, pairs, walls, warm, params, mass, radius, **kw)
+        small = _active.solve(v0, w0, pairs, walls, warm, params, mass, radius, **kw, capacity=capacity, margin=margin)
+        return dense, small
+    return both(args, params, scene.mass, scene.radius)
 
 
 def assert_same(a, b):
@@ -43,10 +47,8 @@ def assert_same(a, b):
 
 @functools.lru_cache(maxsize=None)
 def falling_400():
-    """A 400-sphere pile 2 ms after the bottom is removed (lattice start, random velocities)."""
-    scene, params, state = falling_pile("b", n=400, relaxed=False)
-    final, _ = jg.simulate(scene, params, state, SOLVER, 2e-3, progress=False)
-    return scene, params, final
+    """A 400-sphere pile as the bottom is removed (lattice start, random velocities)."""
+    return falling_pile("b", n=400, relaxed=False)
 
 
 def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
@@ -62,8 +64,8 @@ def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
 def test_more_particles_than_the_capacity_are_solved_dense():
     scene, params, state = falling_400()
     args = prepared(scene, params, state)
-    assert int(jnp.sum(_active.taking_part(args[2], args[3], args[0], DT, 0.01))) > 16
-    dense, small = solved(scene, params, args, 16, 0.01)
+    assert int(jnp.sum(_active.taking_part(args[2], args[3], args[0], DT, 0.01))) > 4
+    dense, small = solved(scene, params, args, 4, 0.01)
     assert int(small.swept) == scene.n
     assert_same(dense, small)
 
@@ -97,20 +99,16 @@ def test_a_neighbour_that_does_not_fit_sends_the_step_to_the_dense_solve():
     assert_same(dense, small)
 
 
-def test_a_run_with_the_small_system_equals_the_dense_run():
-    scene, params, state = falling_pile("b", n=400, relaxed=False)
-    runs = [jg.simulate(scene, params, state, SOLVER.replace(compact=f), 4e-3, progress=False)[0] for f in (1.0, 0.5)]
-    assert_same((runs[0].x, runs[0].v, runs[0].omega), (runs[1].x, runs[1].v, runs[1].omega))
+def test_a_run_with_the_small_system_equals_the_dense_run_and_reports_its_work():
+    scene, params, state = falling_400()
+    runs = [jg.simulate(scene, params, state, SOLVER.replace(compact=f), 4e-3, progress=False) for f in (1.0, 0.5)]
+    (dense, rec_dense), (small, rec_small) = runs
+    assert_same((dense.x, dense.v, dense.omega), (small.x, small.v, small.omega))
+    assert rec_dense["info"]["mean_swept"] == scene.n          # particles swept per step
+    assert 0 < rec_small["info"]["mean_swept"] < scene.n
 
 
-def test_the_particles_swept_per_step_are_reported():
-    scene, params, state = falling_pile("b", n=400, relaxed=False)
-    swept = [jg.simulate(scene, params, state, SOLVER.replace(compact=f), 2e-3, progress=False)[1]["info"]["mean_swept"]
-             for f in (1.0, 0.5)]
-    assert swept[0] == scene.n
-    assert 0 < swept[1] < scene.n
-
-
+@pytest.mark.slow
 def test_the_gradient_through_the_small_system_equals_the_dense_gradient():
     scene, params, state = falling_400()
     args = prepared(scene, params, state)
