@@ -35,11 +35,18 @@ import jax.numpy as jnp
 
 from ._solver import Solution, gauss_seidel
 
-__all__ = ["solve", "capacity", "taking_part", "COMPACT_MIN_N", "COMPACT_FRACTION", "SCREEN_MARGIN"]
+__all__ = ["solve", "capacity", "taking_part", "COMPACT_MIN_N", "COMPACT_MIN_SWEEPS", "COMPACT_FRACTION",
+           "SCREEN_MARGIN"]
 
 COMPACT_MIN_N = 1000
 """Below this many particles ``Solver(compact=None)`` solves dense: a small scene's solve
 costs little, and the small system's program compiles about as long again."""
+
+COMPACT_MIN_SWEEPS = 10
+"""With fewer sweeps per step ``Solver(compact=None)`` solves dense: the small system
+compiles about 2 s longer per program (4.2 s against 6.2 s for a chunk of the paper's pile
+at 5 sweeps), more than it saves in a typical run (at 5 sweeps 0.1 ms per step, 6 %; at 20,
+0.9 ms, 27 %)."""
 
 COMPACT_FRACTION = 0.4
 """The capacity of ``Solver(compact=None)`` as a fraction of the particles (at least
@@ -50,10 +57,11 @@ SCREEN_MARGIN = 0.1
 the paper's pile): within a step, impacts change neighbours' velocities by about this."""
 
 
-def capacity(compact: float | None, n: int) -> int:
-    """Particles the small system holds for ``Solver.compact`` and N = ``n`` particles
-    (a multiple of 64); ``n`` means the solve is dense."""
-    fraction = compact if compact is not None else (COMPACT_FRACTION if n >= COMPACT_MIN_N else 1.0)
+def capacity(compact: float | None, n: int, sweeps: int) -> int:
+    """Particles the small system holds for ``Solver.compact``, N = ``n`` particles and
+    ``sweeps`` per step (a multiple of 64); ``n`` means the solve is dense."""
+    auto = n >= COMPACT_MIN_N and sweeps >= COMPACT_MIN_SWEEPS
+    fraction = compact if compact is not None else (COMPACT_FRACTION if auto else 1.0)
     k = 64 * math.ceil(fraction * n / 64)
     return n if k >= n else k
 

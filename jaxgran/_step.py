@@ -133,7 +133,7 @@ def solve_impulses(scene: Scene, params: Params, state: State, solver: Solver, f
     v0, w0 = start_velocities(scene, state, solver, friction, prep)
     sol = _active.solve(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
                         solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt, solver.accelerate,
-                        _active.capacity(solver.compact, state.x.shape[0]), _screen_margin(scene))
+                        _active.capacity(solver.compact, state.x.shape[0], solver.sweeps), _screen_margin(scene))
     return sol if friction else sol._replace(omega=state.omega)
 
 

@@ -126,10 +126,11 @@ def test_the_gradient_through_the_small_system_equals_the_dense_gradient():
 
 
 def test_the_default_capacity_solves_small_scenes_dense():
-    assert _active.capacity(None, 400) == 400
-    assert _active.capacity(None, 1562) == 640            # 0.4 of the particles, in multiples of 64
-    assert _active.capacity(1.0, 5000) == 5000
-    assert _active.capacity(0.5, 100) == 64
+    assert _active.capacity(None, 400, 20) == 400
+    assert _active.capacity(None, 1562, 20) == 640        # 0.4 of the particles, in multiples of 64
+    assert _active.capacity(None, 1562, 5) == 1562        # few sweeps: the compilation would not pay
+    assert _active.capacity(1.0, 5000, 20) == 5000
+    assert _active.capacity(0.5, 100, 5) == 64
 
 
 @pytest.mark.parametrize("bad, error", [(0.0, ValueError), (1.5, ValueError), (True, TypeError), ("half", TypeError)])
