@@ -7,8 +7,9 @@ at most ``capacity`` of them, into a small system, runs the very same sweeps on 
 (``_solver.gauss_seidel``: no scatter inside a pass) and scatters the result back: one
 gather and one scatter per step instead of per pass.
 
-A particle takes part when it has an impact, or a candidate whose gap could close within
-the step at its start velocity approaching ``margin`` faster (``taking_part``).  A slot
+A particle takes part when it has an impact, a warm-started impulse, or a candidate whose
+gap could close within the step at its start velocity approaching ``margin`` faster
+(``taking_part``).  A slot
 between two particles that do not take part keeps no impulse in the dense solve either
 (their velocities do not change, and its gap stays open by ``margin`` dt), so the small
 system can miss only slots at its border, where a neighbour's impulse closed a gap
@@ -71,15 +72,19 @@ def _normal_velocity(c, vel, pair):
     return jnp.sum((vel - vel[c.partner] if pair else vel[None]) * c.n, axis=-1)
 
 
-def taking_part(pairs, walls, vel, dt, margin):
-    """(N,) bool: the particles with an impact, or with a candidate whose gap could close
-    within the step at its start velocities (``vel``) approaching ``margin`` m/s faster."""
-    def screened(c, pair):
+def taking_part(pairs, walls, vel, dt, margin, warm):
+    """(N,) bool: the particles with an impact, with a warm-started impulse (already in
+    ``vel``, the start velocities, so only a solve that holds both ends may change it), or
+    with a candidate whose gap could close within the step approaching ``margin`` m/s
+    faster than at the start."""
+    pn, pt, wall_pn, wall_pt = warm
+    def screened(c, pair, p_n, p_t):
         un = _normal_velocity(c, vel, pair)
-        return c.impact | (c.near & (c.gap + dt * (jnp.minimum(un, c.un0) - margin) < 0))
-    part = jnp.any(screened(pairs, True), axis=0)
+        return (c.impact | (p_n != 0) | (p_t != 0)
+                | (c.near & (c.gap + dt * (jnp.minimum(un, c.un0) - margin) < 0)))
+    part = jnp.any(screened(pairs, True, pn, pt), axis=0)
     if walls is not None:
-        part = part | jnp.any(screened(walls, False), axis=0)
+        part = part | jnp.any(screened(walls, False, wall_pn, wall_pt), axis=0)
     return part
 
 
@@ -118,7 +123,7 @@ def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, fr
                                  relax, dt, accelerate)
     if capacity is None or capacity >= n:
         return dense()
-    part = taking_part(pairs, walls, vel, dt, margin)
+    part = taking_part(pairs, walls, vel, dt, margin, warm)
 
     def small(part, k):
         """The solution over the particles ``part`` (at most ``k``), and the particles it
@@ -128,18 +133,18 @@ def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, fr
         local = jnp.full((n,), k, jnp.int32).at[idx].set(here, mode="drop")
         # the padding repeats a real particle (finite masses and normals: no NaN in a
         # gradient), takes part in nothing and is dropped on the way back
-        src = jnp.minimum(idx, n - 1)
+        src, real = jnp.minimum(idx, n - 1), (idx < n)[None, :]
         columns = lambda a: jnp.take(a, src, axis=1)
         rows = lambda a: jnp.take(a, src, axis=0)
-        columns_of_pairs = cp = jax.tree_util.tree_map(columns, pairs)
-        other = local[jnp.minimum(cp.partner, n - 1)]
-        inside = (idx < n)[None, :] & (other < k)
-        cp = cp._replace(partner=jnp.where(inside, other, here[None, :]), valid=cp.valid & inside,
-                         near=cp.near & inside)
+        mine = jax.tree_util.tree_map(columns, pairs)          # partners still global
+        mine = mine._replace(valid=mine.valid & real, near=mine.near & real)
+        other = local[jnp.minimum(mine.partner, n - 1)]
+        inside = other < k
+        cp = mine._replace(partner=jnp.where(inside, other, here[None, :]), valid=mine.valid & inside,
+                           near=mine.near & inside)
         cw = None
         if walls is not None:
             cw = jax.tree_util.tree_map(columns, walls)
-            real = (idx < n)[None, :]
             cw = cw._replace(partner=jnp.broadcast_to(here, cw.partner.shape), valid=cw.valid & real,
                              near=cw.near & real)
         sol = gauss_seidel(rows(vel), rows(omg), cp, cw, tuple(columns(a) for a in warm), params, rows(mass),
@@ -148,9 +153,7 @@ def solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, fr
         out = Solution(back(vel, sol.vel), back(omg, sol.omega), back(jnp.zeros_like(vel), sol.v_split),
                        tuple(jnp.zeros_like(w).at[:, idx].set(a, mode="drop") for w, a in zip(warm, sol.impulses)),
                        sol.residual, sol.sweeps, sol.swept)
-        real = (idx < n)[None, :]
-        border = columns_of_pairs._replace(near=columns_of_pairs.near & real, valid=columns_of_pairs.valid & real)
-        return out, _left_out(border, part, vel, sol.vel, sol.v_split, relax, dt)
+        return out, _left_out(mine, part, vel, sol.vel, sol.v_split, relax, dt)
 
     def fitted(part, retries):
         return jax.lax.cond(jnp.sum(part, dtype=jnp.int32) <= capacity, lambda: attempt(part, retries), dense)

@@ -1,6 +1,7 @@
 """The solve over the particles that take part (``Solver.compact``): the same result as
 the dense solve, whichever branch a step takes, and nothing dropped."""
 
+import dataclasses
 import functools
 
 import jax
@@ -18,7 +19,8 @@ SOLVER = jg.Solver(dt=DT, sweeps=10, compact=1.0)
 
 def prepared(scene, params, state, solver=SOLVER):
     """(start velocities, spins, pair slots, wall slots, warm start) of one step."""
-    state = jg.init_contacts(scene, state, solver)
+    if state.contacts is None:
+        state = jg.init_contacts(scene, state, solver)
     prep = _step.prepare_contacts(scene, params, state, solver, True)
     v0, w0 = _step.start_velocities(scene, state, solver, True, prep)
     return v0, w0, prep.pairs, prep.walls, prep.warm
@@ -54,7 +56,7 @@ def falling_400():
 def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
     scene, params, state = falling_400()
     args = prepared(scene, params, state)
-    part = _active.taking_part(args[2], args[3], args[0], DT, 0.01)
+    part = _active.taking_part(args[2], args[3], args[0], DT, 0.01, args[4])
     assert 0 < int(jnp.sum(part)) <= 256 < scene.n
     dense, small = solved(scene, params, args, 256, 0.01)
     assert int(small.swept) == 256                     # the small system's answer, no fall-back
@@ -64,7 +66,7 @@ def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
 def test_more_particles_than_the_capacity_are_solved_dense():
     scene, params, state = falling_400()
     args = prepared(scene, params, state)
-    assert int(jnp.sum(_active.taking_part(args[2], args[3], args[0], DT, 0.01))) > 4
+    assert int(jnp.sum(_active.taking_part(args[2], args[3], args[0], DT, 0.01, args[4]))) > 4
     dense, small = solved(scene, params, args, 4, 0.01)
     assert int(small.swept) == scene.n
     assert_same(dense, small)
@@ -84,7 +86,7 @@ def row_of_three(gap):
 def test_a_neighbour_struck_within_the_step_is_pulled_into_the_small_system():
     scene, params, state = row_of_three(gap=5e-6)     # 1 m/s closes 5 um in a quarter of a step
     args = prepared(scene, params, state)
-    assert np.asarray(_active.taking_part(args[2], args[3], args[0], DT, 0.0)).tolist() == [True, True, False, False]
+    assert np.asarray(_active.taking_part(args[2], args[3], args[0], DT, 0.0, args[4])).tolist() == [True, True, False, False]
     dense, small = solved(scene, params, args, 3, 0.0)
     assert float(dense.vel[2, 0]) > 0.1                # the blow passes on to sphere 2
     assert int(small.swept) == 3 + 3                   # solved again with sphere 2 in the system
@@ -96,6 +98,22 @@ def test_a_neighbour_that_does_not_fit_sends_the_step_to_the_dense_solve():
     args = prepared(scene, params, state)
     dense, small = solved(scene, params, args, 2, 0.0)
     assert int(small.swept) == 2 + 4                   # the small system, then the dense solve
+    assert_same(dense, small)
+
+
+def test_a_warm_started_contact_takes_both_its_spheres_into_the_small_system():
+    # spheres 1 and 2 at rest 5 um apart (a gap the screen leaves open) with last step's
+    # impulse on their contact: the warm start is in both start velocities, and only a solve
+    # that holds both spheres may take it back
+    scene, params, state = row_of_three(gap=5e-6)
+    state = jg.init_contacts(scene, state.replace(v=jnp.zeros((4, 2))), SOLVER)
+    c = int(np.nonzero(np.asarray(state.contacts.partner)[:, 1] == 2)[0][0])
+    pn = state.contacts.pn.at[c, 1].set(1e-7).at[c, 2].set(1e-7)
+    args = prepared(scene, params, state.replace(contacts=dataclasses.replace(state.contacts, pn=pn)))
+    assert float(args[4][0][c, 1]) > 0                   # warm-started
+    assert np.asarray(_active.taking_part(args[2], args[3], args[0], DT, 0.0, args[4])).tolist() == [True] * 3 + [False]
+    dense, small = solved(scene, params, args, 3, 0.0)
+    assert int(small.swept) == 3
     assert_same(dense, small)
 
 
