@@ -129,6 +129,7 @@ def test_a_run_with_the_small_system_equals_the_dense_run_and_reports_its_work()
 @pytest.mark.slow
 def test_the_gradient_through_the_small_system_equals_the_dense_gradient():
     scene, params, state = falling_400()
+    state, _ = jg.simulate(scene, params, state, SOLVER, 2e-3, progress=False)   # contacts formed, friction on
     args = prepared(scene, params, state)
 
     def height(mu_wall, capacity):
