@@ -34,9 +34,9 @@ import math
 import jax
 import jax.numpy as jnp
 
-from ._solver import Solution, gauss_seidel
+from ._solver import Solution, gauss_seidel, split_target
 
-__all__ = ["solve", "capacity", "taking_part", "COMPACT_MIN_N", "COMPACT_MIN_SWEEPS", "COMPACT_FRACTION",
+__all__ = ["solve", "capacity", "screen_margin", "dense_if_transformed", "taking_part", "COMPACT_MIN_N", "COMPACT_MIN_SWEEPS", "COMPACT_FRACTION",
            "SCREEN_MARGIN"]
 
 COMPACT_MIN_N = 1000
@@ -56,6 +56,19 @@ COMPACT_FRACTION = 0.4
 SCREEN_MARGIN = 0.1
 """The approach speed a slot is screened with, in units of sqrt(|g| d_max) (0.0099 m/s on
 the paper's pile): within a step, impacts change neighbours' velocities by about this."""
+
+
+def screen_margin(gravity, radius):
+    """``SCREEN_MARGIN`` sqrt(|g| d_max), m/s (``radius`` may be traced)."""
+    return SCREEN_MARGIN * math.sqrt(math.hypot(*gravity)) * jnp.sqrt(2 * jnp.max(radius))
+
+
+def dense_if_transformed(solver):
+    """``solver`` with ``compact=1.0`` unless it was set: for runs that are vmapped (a
+    ``cond`` then runs both branches) or reverse-differentiated (there the conds cost more
+    than the small system saves: 200 steps of the paper's pile, gradient 4.11 s against
+    3.53 s dense, compilation 36 s against 20 s)."""
+    return solver.replace(compact=1.0) if solver.compact is None else solver
 
 
 def capacity(compact: float | None, n: int, sweeps: int) -> int:
@@ -100,8 +113,7 @@ def _left_out(c, part, vel_in, vel, v_split, relax, dt):
     border = c.near & ~part[jnp.minimum(c.partner, n - 1)]
     un = jnp.sum((vel[None] - vel_in[c.partner]) * c.n, axis=-1)
     gap_end = c.gap + 0.5 * dt * (c.un0 + un)
-    target = -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
-    pushed = target - jnp.sum(v_split[None] * c.n, axis=-1) > 0
+    pushed = split_target(gap_end, relax, dt) - jnp.sum(v_split[None] * c.n, axis=-1) > 0
     closing = c.valid & (c.target_n - un > 0)
     need = border & (pushed | closing)
     return jnp.zeros((n,), bool).at[jnp.where(need, c.partner, n)].set(True, mode="drop")

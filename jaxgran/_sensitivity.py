@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _run
+from ._active import dense_if_transformed
 from ._contacts import OVERFLOW_DOMAIN, ContactCache, describe_overflow
 from ._rollout import rollout
 from ._simulate import ContactOverflowError
@@ -300,11 +301,8 @@ def prepare(loss, scene, params, state, solver, t_end, *, wrt, ensemble=None, mo
 
     friction = bool(_FRICTION & set(wrt)) or friction_on(solver, params)
     solver = solver.replace(friction=friction)
-    if (batched or mode == "reverse") and solver.compact is None:
-        # dense: vmapped, a cond runs both branches; in reverse mode the conds cost more
-        # than the small system saves (N = 1562, 200 steps: gradient 4.11 s against
-        # 3.53 s dense, compilation 36 s against 20 s)
-        solver = solver.replace(compact=1.0)
+    if batched or mode == "reverse":
+        solver = dense_if_transformed(solver)
     if batched:
         if not isinstance(state.contacts, ContactCache):
             state = init_contacts(scene, state.replace(t=t0), solver)

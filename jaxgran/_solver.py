@@ -49,7 +49,8 @@ import jax.numpy as jnp
 
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
-__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "WALL_NORMALS",
+__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "split_target",
+           "WALL_NORMALS",
            "compensated", "two_sum"]
 
 from ._walls import WALL_NORMALS  # noqa: E402 (inward unit normals, in the order of WALL_NAMES)
@@ -223,6 +224,12 @@ class Solution(NamedTuple):
     swept: jax.Array     # particles the sweeps ran over (int32): N, or less in a small system (``_active``)
 
 
+def split_target(gap_end, relax, dt):
+    """The overlap correction's normal velocity target for a predicted end gap (m): close
+    a gap only up to touching, open ``relax`` of an overlap, per step (m/s)."""
+    return -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
+
+
 def _pass(vel, omg, v_split, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction, relax, dt, pair):
     """One Gauss-Seidel pass over one colour (or one wall): every particle at once.
 
@@ -248,7 +255,7 @@ def _pass(vel, omg, v_split, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction
     # otherwise be pushed into deeper overlap by its neighbours' corrections)
     gap_end = (c.gap + 0.5 * dt * (c.un0 + un + c.inv_mn * dpn)
                + jnp.where(c.impact, 0.5 * dt - c.tau, 0) * c.inv_mn * pn_new)
-    target_split = -(jnp.maximum(gap_end, 0) + relax * jnp.minimum(gap_end, 0)) / dt
+    target_split = split_target(gap_end, relax, dt)
     dv_split = v_split - v_split[c.partner] if pair else v_split
     qn_new = jnp.maximum(0, qn + (target_split - _dot(dv_split, n)) / c.inv_mn)
     qn_new = jnp.where(c.near, qn_new, 0)

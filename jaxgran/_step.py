@@ -133,14 +133,9 @@ def solve_impulses(scene: Scene, params: Params, state: State, solver: Solver, f
     v0, w0 = start_velocities(scene, state, solver, friction, prep)
     sol = _active.solve(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
                         solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt, solver.accelerate,
-                        _active.capacity(solver.compact, state.x.shape[0], solver.sweeps), _screen_margin(scene))
+                        _active.capacity(solver.compact, state.x.shape[0], solver.sweeps),
+                        _active.screen_margin(scene.gravity, scene.radius))
     return sol if friction else sol._replace(omega=state.omega)
-
-
-def _screen_margin(scene: Scene):
-    """``_active.SCREEN_MARGIN`` sqrt(|g| d_max), m/s."""
-    g = math.hypot(*scene.gravity)
-    return _active.SCREEN_MARGIN * math.sqrt(g) * jnp.sqrt(2 * jnp.max(scene.radius))
 
 
 def advance_state(scene: Scene, state: State, solver: Solver, prep: Prepared, sol: Solution):

@@ -222,8 +222,8 @@ class Solver:
               when they fit, the sweeps run over them alone (on the paper's fall
               about half the particles take part, and a sweep costs half); when they
               do not, or the small system missed a contact (checked at the end of
-              the step), the step is solved again, then dense, so no contact is skipped (``jaxgran._active``).  1 always
-              solves dense; ``None``: 0.4 for at least 1000 particles and 10 sweeps,
+              the step), the step is solved again, then dense, so no contact is
+              skipped (``jaxgran._active``).  1 always solves dense; ``None``: 0.4 for at least 1000 particles and 10 sweeps,
               else 1 (with fewer sweeps its 2 s longer compilation does not pay).
               Under ``jax.vmap`` both branches run, and under ``jax.grad`` the
               branches cost more than the small system saves: vmapped or

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import _progress, _run
 from ._accuracy import warn_if_inaccurate
+from ._active import dense_if_transformed
 from ._contacts import describe_overflow
 from ._rollout import rollout
 from ._simulate import ContactOverflowError
@@ -430,8 +431,8 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
         raise ValueError(f'batching must be "auto", "vmap" or "map", got {batching!r}')
     if batching == "map" and sharding is not None:
         raise ValueError('batching="map" runs on one device; use "vmap" to shard the batch over devices')
-    if batching == "vmap" and solver.compact is None:
-        solver = solver.replace(compact=1.0)     # vmapped, a cond would run both of its branches
+    if batching == "vmap":
+        solver = dense_if_transformed(solver)
     pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], b_pad - b, axis=0)]) if b_pad > b else a
     pb = jax.tree_util.tree_map(pad, pb)
     sb = State(x=pad(sb.x), v=pad(sb.v), omega=pad(sb.omega), t=pad(jnp.asarray(sb.t)))
