@@ -5,7 +5,8 @@ against itself run one member at a time -- all in one process.
 
 1. the paper's fall (preset b, relaxed pile, 0.1 s) at dt = 2e-5 s, 20 sweeps:
    wall time with compilation apart, and ``jaxgran.ed.simulate`` on the same
-   state; the work (contacts per colour, capacity) per chunk;
+   state, at ED's default tc and at the accuracy chart's converged tc (matched
+   accuracy), and the "paper" preset against both; the work per chunk;
 2. ``jax.vmap`` of ``rollout`` over B (mu, eps) sets against the same runs one
    after another (throughput ratio), and whether the members equal their single
    runs (the loop with the default solve over the particles taking part, the batch
@@ -83,6 +84,22 @@ def fall(args):
     n_slots = int(fin.contacts.partner.size) + len(scene.walls.present()) * scene.n
     row("CD work per sweep", f"{n_slots} slots", f"contacts carrying an impulse at the end: see info; "
         f"mean sweeps {info['mean_sweeps']:.1f}")
+    # At matched accuracy: ED converged in its TC model (the accuracy chart's reference,
+    # docs/accuracy.md: ED's default tc = 1e-5 s moves the fall by more than a seed
+    # spread), against CD at 20 sweeps and at the "paper" preset (5 sweeps, within ED's
+    # spread on the chart).
+    from jaxgran.accuracy import REFERENCE_TC
+    t_ref, (fin_r, _) = timed(jg.ed.simulate, scene, params, state, t_end, tc=REFERENCE_TC,
+                              record=("states",), repeat=2)
+    row(f"fall {t_end} s, ED tc {REFERENCE_TC:.0e} s (converged; the accuracy chart's reference)",
+        f"{t_ref:.2f} s", f"v_cm {float(np.mean(np.asarray(fin_r.v)[:, 1])):.3f} m/s")
+    row("CD 20 sweeps / ED converged", f"{t_cd / t_ref:.1f}x", "goal <= 10x, stretch <= 3x")
+    paper = jg.Solver.preset("paper")
+    jg.simulate(scene, params, state, paper, t_end, record=("states",))
+    t_pp, (fin_p, _) = timed(jg.simulate, scene, params, state, paper, t_end, record=("states",))
+    row(f"fall {t_end} s, CD preset 'paper' (dt {paper.dt:.0e}, {paper.sweeps} sweeps)", f"{t_pp:.2f} s",
+        f"v_cm {float(np.mean(np.asarray(fin_p.v)[:, 1])):.3f} m/s; {t_pp / t_ref:.1f}x ED converged, "
+        f"{t_pp / t_ed:.1f}x ED at its default tc")
     tol_solver = solver.replace(tol=1e-5, sweeps=20)
     jg.simulate(scene, params, state, tol_solver, t_end, record=("states",))
     t_tol, (fin_t, rec_t) = timed(jg.simulate, scene, params, state, tol_solver, t_end, record=("states",))

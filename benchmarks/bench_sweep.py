@@ -2,11 +2,12 @@
 
 Throughput = simulated seconds x members per second of wall time, of
 
-  * ``jaxgran.sweep`` at B = 16 (and 64): a (mu_w, eps) grid as one program, members
-    one after another (``batching="map"``, the default on one CPU) and vmapped,
+  * ``jaxgran.sweep`` at B = 16 (and 64): a (mu_w, eps) grid as one program over every
+    JAX CPU device (``--cpu-devices``, default one per core), each device running its
+    members one after another (``batching="map"``, the default on CPUs), and vmapped,
     timed on its second call (the first compiles; its time is printed apart);
   * the same B runs by ``jaxgran.simulate`` one after another (compiled once: the
-    parameters are traced), and their ratio (goal: sweep >= 3x the loop);
+    parameters are traced; one device), and their ratio (goal: sweep >= 3x the loop);
   * 16 sequential pymunk runs, when pymunk is installed (its contact law differs:
     no tangential restitution, beta0 fixed at 0; goal: sweep >= 5x pymunk);
   * ``jaxgran.ed.sweep`` of 16 members in the default process pool against 16
@@ -16,6 +17,7 @@ Memory per member: the bytes of one member's state and contact cache, and the pe
 resident memory of the process after each stage (``ru_maxrss``).
 
     python benchmarks/bench_sweep.py [--quick] [--x64] [--steps 200] [--b 16 64] [--ed-t-end 0.02]
+                                    [--cpu-devices N] [--batching map vmap]
 """
 
 from __future__ import annotations
@@ -126,7 +128,7 @@ def main():
         ap.add_argument("--ed-only", action="store_true", help="only the ED part")
         ap.add_argument("--batching", nargs="+", default=["map", "vmap"], choices=["map", "vmap"],
                         help="how sweep runs the members (default: both, map first)")
-    args = setup(__doc__.splitlines()[0], extra)
+    args = setup(__doc__.splitlines()[0], extra, cpu_devices=True)
     steps = args.steps or (20 if args.quick else 200)
     sizes = args.b or ([16] if args.quick else [16, 64])
     ed_t = args.ed_t_end or (0.005 if args.quick else 0.02)

@@ -48,10 +48,12 @@ def header(precision: str | None = None, engine: str = "jax") -> str:
             f"load average: {load} | {time.strftime('%Y-%m-%d')}")
 
 
-def setup(description, extra=None, *, quick=True, x64=True, precision=None, engine="jax"):
+def setup(description, extra=None, *, quick=True, x64=True, precision=None, engine="jax", cpu_devices=False):
     """Parse the command line (``--quick``, ``--x64`` unless switched off, plus
     ``extra(parser)``), set the precision and print the header; returns the args.
-    ``precision`` fixes what the header says for an engine of its own precision."""
+    ``precision`` fixes what the header says for an engine of its own precision.
+    ``cpu_devices``: also ``--cpu-devices N`` (default: one per core), JAX's CPU device
+    count, set before its first computation."""
     ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     if quick:
         ap.add_argument("--quick", action="store_true", help="a ~20 s run with smaller problems")
@@ -59,7 +61,12 @@ def setup(description, extra=None, *, quick=True, x64=True, precision=None, engi
         ap.add_argument("--x64", action="store_true", help="float64 (default float32)")
     if extra:
         extra(ap)
+    if cpu_devices:
+        ap.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
+                        help="JAX CPU devices (default: one per core)")
     args = ap.parse_args()
+    if cpu_devices:
+        jax.config.update("jax_num_cpu_devices", args.cpu_devices)
     if x64:
         jax.config.update("jax_enable_x64", args.x64)
     print(header(precision, engine))

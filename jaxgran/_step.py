@@ -62,15 +62,23 @@ def allocate_members(scene: Scene, state: State, solver: Solver, bits: int = 0) 
 
     if xs.ndim == 2:
         return allocate(xs, scene.radius, n_walls, solver, old=old(state.contacts) if bits else None, v=vs)
-    olds = ([old(jax.tree_util.tree_map(lambda a: np.asarray(a)[b], state.contacts)) for b in range(len(xs))]
-            if bits else [None] * len(xs))
-    trial = [allocate(x, scene.radius, n_walls, solver, old=o, v=v) for x, v, o in zip(xs, vs, olds)]
+    if bits:
+        olds = [old(jax.tree_util.tree_map(lambda a: np.asarray(a)[b], state.contacts)) for b in range(len(xs))]
+        first = list(range(len(xs)))
+    else:
+        # a grid over parameters starts its members from one state: size and build each
+        # distinct state once (host work of about 0.3 s per build on the paper's pile)
+        seen = {}
+        first = [seen.setdefault((x.tobytes(), v.tobytes()), b) for b, (x, v) in enumerate(zip(xs, vs))]
+        olds = [None] * len(xs)
+    distinct = sorted(set(first))
+    trial = [allocate(xs[b], scene.radius, n_walls, solver, old=olds[b], v=vs[b]) for b in distinct]
     fixed = solver.replace(
         skin=max(c.skin for c in trial), max_neighbors=max(c.max_neighbors for c in trial),
         max_per_cell=max(c.max_per_cell for c in trial), max_colors=max(c.max_colors for c in trial),
         colouring="lattice" if any(c.colouring == "lattice" for c in trial) else "greedy")
-    caches = [allocate(x, scene.radius, n_walls, fixed, old=o) for x, o in zip(xs, olds)]
-    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *caches)
+    built = {b: allocate(xs[b], scene.radius, n_walls, fixed, old=olds[b]) for b in distinct}
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[built[f] for f in first])
 
 
 def ensure_cache(scene, state, solver):

@@ -325,14 +325,32 @@ def _add_crackmap(sub):
     p.add_argument("--seeds", metavar="K", type=_positive(int, "--seeds"), default=8,
                    help="initial conditions per cell (seeds 0..K-1)")
     p.add_argument("--workers", metavar="K", type=_positive(int, "--workers"), default=None,
-                   help="ED worker processes (default: one per CPU core)")
+                   help="ED worker processes; CD: JAX CPU devices, each running its share of the grid "
+                        "(default: one per CPU core)")
     _add_run_options(p, engine=True)
     # ED converged in tc (the accuracy chart's reference), not ED's 1e-5 s regularisation
     p.set_defaults(func=_run_crackmap, t_end=T_CRACK, preset="a", tc=REFERENCE_TC)
     return p
 
 
+def _use_cpu_devices(k, parser):
+    """One JAX CPU device per core (or ``k``), so that ``jaxgran.sweep`` maps its members on
+    every core; possible only before JAX's first computation (a ``--workers`` that comes too
+    late, as in a process that already ran JAX, is an error; the default then keeps the
+    devices there are)."""
+    import os
+
+    import jax
+    try:         # on an accelerator the CPU devices go unused: harmless
+        jax.config.update("jax_num_cpu_devices", k or os.cpu_count() or 1)
+    except RuntimeError as e:
+        if k is not None:
+            parser.error(f"--workers {k}: {e}")
+
+
 def _run_crackmap(args, parser):
+    if args.engine == "cd":
+        _use_cpu_devices(args.workers, parser)
     _check_run_options(args, parser)
     from . import crackmap
 

@@ -307,10 +307,24 @@ class SweepResult:
 
 # ---------------------------------------------------------------------------------------------- CD sweep
 
-@functools.partial(jax.jit, static_argnames=("solver", "n_steps", "every", "record", "observe", "batching"))
-def _sweep_chunk(scene, params, state, solver, n_steps, every, record, observe, batching):
+@functools.partial(jax.jit, static_argnames=("solver", "n_steps", "every", "record", "observe", "batching",
+                                             "mesh"))
+def _sweep_chunk(scene, params, state, solver, n_steps, every, record, observe, batching, mesh=None):
     """One chunk of the whole batch: ``rollout`` over the (params, state) members,
-    vmapped (``batching="vmap"``) or one member after another (``"map"``)."""
+    vmapped (``batching="vmap"``; the partitioner splits the batch over ``mesh``) or
+    one member after another (``"map"``; over a ``mesh``, each device maps its own
+    members, ``jax.shard_map``)."""
+    run = functools.partial(_members, solver=solver, n_steps=n_steps, every=every, record=record,
+                            observe=observe, batching=batching)
+    if batching == "map" and mesh is not None:
+        batch, whole = jax.sharding.PartitionSpec("batch"), jax.sharding.PartitionSpec()
+        # no collective: every device runs its members alone, so no replication check
+        run = jax.shard_map(run, mesh=mesh, in_specs=(whole, batch, batch), out_specs=batch, check_vma=False)
+    return run(scene, params, state)
+
+
+def _members(scene, params, state, *, solver, n_steps, every, record, observe, batching):
+    """``_sweep_chunk`` on one device."""
     mass = scene.mass
 
     def member(p, s):
@@ -385,15 +399,19 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     ever silently wrong.  Unlike ``simulate``, a sweep does not split steps into
     sub-steps for very fast particles: their neighbour skin grows instead.
     batching: ``"vmap"`` vectorises the members; ``"map"`` runs them one after
-      another inside the same compiled program (``jax.lax.map``); ``"auto"``: map
-      on one CPU device, where a vmapped batch of the paper's pile measured
-      0.28-0.36x the throughput of a loop (docs/sweeps.md) while map runs at the
-      loop's, and vmap on an accelerator or over several devices.
+      another inside the same compiled program (``jax.lax.map``), each device its
+      own share (``jax.shard_map``); ``"auto"``: map on CPU devices, where a
+      vmapped batch of the paper's pile measured 0.27-0.39x the throughput of a
+      loop (docs/sweeps.md) while map runs at the loop's on each device, and vmap
+      on accelerators.
     The batch axis is sharded over ``devices`` (None: every device,
     ``jax.devices()``) by ``jax.sharding.NamedSharding`` on a one-axis mesh
     ("batch", ``AxisType.Auto``), B padded to a multiple of the device count
     (with copies of member 0, dropped from the result); one device runs it
-    unsharded.  Across machines, start every process with
+    unsharded.  JAX shows one device per CPU, not per core: to use every core,
+    start with ``jax.config.update("jax_num_cpu_devices", os.cpu_count())``
+    before JAX's first computation (on the paper's pile, 2 devices on 2 cores
+    gave 1.9-2.0x the loop's throughput).  Across machines, start every process with
     ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists them
     all.  Changing the values of the grid (same B, same friction on/off, same
     buffers) compiles nothing new.
@@ -425,12 +443,10 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
 
     sharding, b_pad = _mesh_sharding(b, devices)
     if batching == "auto":
-        one_cpu = sharding is None and (devices or jax.devices())[0].platform == "cpu"
-        batching = "map" if one_cpu else "vmap"
+        batching = "map" if (devices or jax.devices())[0].platform == "cpu" else "vmap"
     if batching not in ("vmap", "map"):
         raise ValueError(f'batching must be "auto", "vmap" or "map", got {batching!r}')
-    if batching == "map" and sharding is not None:
-        raise ValueError('batching="map" runs on one device; use "vmap" to shard the batch over devices')
+    mesh = None if sharding is None or batching == "vmap" else sharding.mesh
     if batching == "vmap":
         solver = dense_if_transformed(solver)
     pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], b_pad - b, axis=0)]) if b_pad > b else a
@@ -457,7 +473,8 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     while done < n_int:
         k = min(per_chunk, n_int - done)
         st_in = _put(start, sharding)
-        final, out, info = _sweep_chunk(scene, pb, st_in, solver, k * k_every, k_every, record, observe, batching)
+        final, out, info = _sweep_chunk(scene, pb, st_in, solver, k * k_every, k_every, record, observe, batching,
+                                        mesh)
         bits = np.asarray(info["overflow"])
         if bits.any():
             regrow += 1
@@ -482,7 +499,8 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     t_final = np.full(b, grid_.time_at(grid_.n_ticks), np.float64)
     final = State(x=np.asarray(final.x)[:b], v=np.asarray(final.v)[:b], omega=np.asarray(final.omega)[:b], t=t_final)
     info = {"wall_time_s": time.perf_counter() - wall0, "regrowths": regrow, "max_overlap": worst_overlap[:b],
-            "devices": 1 if sharding is None else len(sharding.mesh.devices.flat), "chunks": n_chunks, "engine": "cd"}
+            "devices": 1 if sharding is None else len(sharding.mesh.devices.flat), "chunks": n_chunks, "engine": "cd",
+            "batching": batching}
     # one warning for the batch, from its worst member, as simulate gives for a run
     warn_if_inaccurate({"max_overlap": float(worst_overlap[:b].max(initial=0.0))}, scene.radius, solver.dt)
     return SweepResult(coords, final, observed, grid_.edges(), info)

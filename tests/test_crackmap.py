@@ -83,6 +83,16 @@ def test_crackmap_rejects_bad_arguments():
         cli.main(["crackmap", "--eps", "0.8,x"])
 
 
+def test_crackmap_cd_workers_once_jax_has_started_is_an_error_naming_them(capsys):
+    # the CD map's workers are JAX CPU devices, fixed at JAX's first computation (this
+    # process has run JAX already): a --workers that comes too late is not ignored
+    import jax.numpy as jnp
+    jnp.zeros(1).block_until_ready()
+    with pytest.raises(SystemExit):
+        cli.main(["crackmap", "--engine", "cd", "--workers", "3", "--seeds", "1"])
+    assert "--workers 3" in capsys.readouterr().err
+
+
 @pytest.mark.slow   # spawns the default process pool and relaxes two small piles
 def test_the_crackmap_command_on_a_tiny_grid(tmp_path, capsys):
     assert cli.main(["crackmap", "--preset", "a", "--mu-wall", "0,1", "--eps", "0.9", "--seeds", "2",

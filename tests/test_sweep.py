@@ -141,6 +141,21 @@ def test_vmapped_and_mapped_members_agree(pile, grid_run):
     assert np.abs(vres.observed["x"] - res.observed["x"]).max() <= MEMBER_TOL
 
 
+def test_members_that_start_from_one_state_are_sized_and_built_once(pile, monkeypatch):
+    from jaxgran import _step
+    scene, params, state = pile
+    other = np.asarray(state.x) + np.array([1e-4, 0.0], np.float32)        # another start
+    xs = np.stack([state.x, state.x, other, state.x])
+    batch = jg.State(x=xs, v=np.stack([state.v] * 4), omega=np.stack([state.omega] * 4), t=0.0)
+    calls = []
+    real = _step.allocate
+    monkeypatch.setattr(_step, "allocate", lambda x, *a, **kw: calls.append(np.asarray(x)) or real(x, *a, **kw))
+    cache = _step.allocate_members(scene, batch, SOLVER)
+    assert len(calls) == 4                          # a sizing trial and a build for each of 2 distinct states
+    same = lambda i, j: all(np.array_equal(np.asarray(a)[i], np.asarray(a)[j]) for a in jax.tree_util.tree_leaves(cache))
+    assert same(0, 1) and same(0, 3) and not same(0, 2)
+
+
 def test_an_unknown_batching_is_a_value_error_naming_it(pile):
     scene, params, state = pile
     with pytest.raises(ValueError, match="'loop'"):
