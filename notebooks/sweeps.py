@@ -21,8 +21,9 @@
 # docs/sweeps.md.
 #
 # **Wall time**, full mode (390 spheres; a 3 x 3 CD grid over 10 ms; a 3 x 2 x 2 ED crack
-# map over 40 ms): 42 s as a script on the idle two-core development machine (0.74 GB peak;
-# 3 min 39 s under a load of about 7), most of it the CD sweep and its compilation; CD and ED
+# map over 40 ms): 27 s as a script on the idle two-core development machine, with one JAX
+# device per core (0.79 GB peak; 42 s on one device before session 12, 3 min 39 s under a
+# load of about 7), most of it the CD sweep and its compilation; CD and ED
 # then agree on every member's centre-of-mass drop within 1 um. `JAXGRAN_SMOKE=1` makes it
 # tiny (20 spheres, 1 ms), which is how the test suite runs it (20-36 s, nearly all of it
 # compiling). Figures show inline in a notebook; run as a script they are
@@ -41,6 +42,14 @@ import jaxgran as jg
 from jaxgran import crackmap, ed, plotting, scenes
 
 SMOKE = os.environ.get("JAXGRAN_SMOKE", "") not in ("", "0")
+if not SMOKE:
+    # one JAX device per core, so that jaxgran.sweep runs each device's share of the grid
+    # on its own core; possible only before JAX's first computation (a rerun of this cell
+    # keeps the devices JAX started with)
+    try:
+        jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+    except RuntimeError:
+        print("JAX has started already: keeping its", jax.device_count(), "device(s)")
 OUT = os.environ.get("JAXGRAN_OUT") or tempfile.mkdtemp(prefix="jaxgran-sweeps-")
 os.makedirs(OUT, exist_ok=True)
 print("jax", jax.__version__, "| devices:", jax.device_count(), "| out:", OUT)
