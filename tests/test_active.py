@@ -21,9 +21,21 @@ def prepared(scene, params, state, solver=SOLVER):
     """(start velocities, spins, pair slots, wall slots, warm start) of one step."""
     if state.contacts is None:
         state = jg.init_contacts(scene, state, solver)
+    return _prepared(scene, params, state, solver)
+
+
+@functools.partial(jax.jit, static_argnums=3)     # one program, not hundreds of eager operations
+def _prepared(scene, params, state, solver):
     prep = _step.prepare_contacts(scene, params, state, solver, True)
     v0, w0 = _step.start_velocities(scene, state, solver, True, prep)
     return v0, w0, prep.pairs, prep.walls, prep.warm
+
+
+@jax.jit
+def taking_part(args, margin):
+    """``_active.taking_part`` of a step's ``prepared`` arguments, screened with ``margin`` m/s."""
+    v0, _, pairs, walls, warm = args
+    return _active.taking_part(pairs, walls, v0, DT, margin, warm)
 
 
 def solved(scene, params, args, capacity, margin, solver=SOLVER):
@@ -56,7 +68,7 @@ def falling_400():
 def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
     scene, params, state = falling_400()
     args = prepared(scene, params, state)
-    part = _active.taking_part(args[2], args[3], args[0], DT, 0.01, args[4])
+    part = taking_part(args, 0.01)
     assert 0 < int(jnp.sum(part)) <= 256 < scene.n
     dense, small = solved(scene, params, args, 256, 0.01)
     assert int(small.swept) == 256                     # the small system's answer, no fall-back
@@ -66,7 +78,7 @@ def test_the_small_system_gives_the_dense_solution_on_a_falling_pile():
 def test_more_particles_than_the_capacity_are_solved_dense():
     scene, params, state = falling_400()
     args = prepared(scene, params, state)
-    assert int(jnp.sum(_active.taking_part(args[2], args[3], args[0], DT, 0.01, args[4]))) > 4
+    assert int(jnp.sum(taking_part(args, 0.01))) > 4
     dense, small = solved(scene, params, args, 4, 0.01)
     assert int(small.swept) == scene.n
     assert_same(dense, small)
@@ -86,7 +98,7 @@ def row_of_three(gap):
 def test_a_neighbour_struck_within_the_step_is_pulled_into_the_small_system():
     scene, params, state = row_of_three(gap=5e-6)     # 1 m/s closes 5 um in a quarter of a step
     args = prepared(scene, params, state)
-    assert np.asarray(_active.taking_part(args[2], args[3], args[0], DT, 0.0, args[4])).tolist() == [True, True, False, False]
+    assert np.asarray(taking_part(args, 0.0)).tolist() == [True, True, False, False]
     dense, small = solved(scene, params, args, 3, 0.0)
     assert float(dense.vel[2, 0]) > 0.1                # the blow passes on to sphere 2
     assert int(small.swept) == 3 + 3                   # solved again with sphere 2 in the system
@@ -111,12 +123,13 @@ def test_a_warm_started_contact_takes_both_its_spheres_into_the_small_system():
     pn = state.contacts.pn.at[c, 1].set(1e-7).at[c, 2].set(1e-7)
     args = prepared(scene, params, state.replace(contacts=dataclasses.replace(state.contacts, pn=pn)))
     assert float(args[4][0][c, 1]) > 0                   # warm-started
-    assert np.asarray(_active.taking_part(args[2], args[3], args[0], DT, 0.0, args[4])).tolist() == [True] * 3 + [False]
+    assert np.asarray(taking_part(args, 0.0)).tolist() == [True] * 3 + [False]
     dense, small = solved(scene, params, args, 3, 0.0)
     assert int(small.swept) == 3
     assert_same(dense, small)
 
 
+@pytest.mark.slow   # two programs of a whole step (~11 s); twin: test_the_small_system_gives_the_dense_solution_on_a_falling_pile
 def test_a_run_with_the_small_system_equals_the_dense_run_and_reports_its_work():
     scene, params, state = falling_400()
     runs = [jg.simulate(scene, params, state, SOLVER.replace(compact=f), 4e-3, progress=False) for f in (1.0, 0.5)]

@@ -100,7 +100,7 @@ def test_elastic_frictionless_gas_in_a_closed_box_keeps_its_energy():
     x = hex_rows(12, 12, d, gap=1.5 * d)
     n = len(x)
     rng = np.random.default_rng(0)
-    v = rng.normal(0, 0.5, (n, 2))
+    v = rng.normal(0, 1.0, (n, 2))
     width, height = 12 * 2.5 * d + d, 12 * 2.5 * d * 0.9 + d
     scene = jg.Scene(radius=jnp.full(n, R), mass=jnp.full(n, M),
                      walls=jg.Walls(left=0.0, right=width, bottom=0.0, top=height), gravity=(0.0, 0.0))
@@ -108,11 +108,11 @@ def test_elastic_frictionless_gas_in_a_closed_box_keeps_its_energy():
     # roomy fixed buffers: sized from the initial lattice the gas regrows them three times, and
     # every regrowth is a program to compile (regrowth is test_contacts' subject)
     solver = jg.Solver(dt=1e-5, sweeps=5, max_neighbors=12, max_per_cell=8, max_colors=16)
-    fin, rec = jg.simulate(scene, jg.Params(eps=1.0, mu=0.0), state, solver, 0.03,
-                           record=("states", "impacts"), every=0.01)
+    fin, rec = jg.simulate(scene, jg.Params(eps=1.0, mu=0.0), state, solver, 0.015,
+                           record=("states", "impacts"), every=0.005)
     assert rec["info"]["regrowths"] == 0
     e = 0.5 * M * np.sum(rec["v"] ** 2, axis=(1, 2))
-    assert rec["impacts"].sum() > 10 * n                  # a real gas: many collisions (11 per sphere)
+    assert rec["impacts"].sum() > 10 * n                  # a real gas: many collisions (12 per sphere)
     np.testing.assert_allclose(e, e[0], rtol=0.01)
 
 
