@@ -1,5 +1,6 @@
-"""Batched parameter sweeps: a grid of parameters (and seeds) run as one compiled,
-vectorised contact-dynamics program, sharded over every device.
+"""Batched parameter sweeps: a grid of parameters (and seeds) run as one compiled
+contact-dynamics program, its members shared out over every device (mapped on each CPU
+device, vmapped on accelerators).
 
     params, coords = jaxgran.grid(mu_wall=[0, 0.5, 1], eps=[0.8, 0.9])
     res = jaxgran.sweep(scene, (params, coords), state, jaxgran.Solver(), 0.02,
@@ -378,7 +379,8 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
           chunk_steps: int | None = None, max_regrow: int = 6, devices=None,
           batching: str = "auto") -> SweepResult:
     """Run every member of a parameter (and seed) grid by contact dynamics, as one
-    compiled, vectorised program: ``jaxgran.rollout`` vmapped over the members.
+    compiled program: ``jaxgran.rollout`` over the members, shared out over the devices
+    (``batching``, below).
 
     params: a batched ``Params`` (leaves scalars or (P,) arrays) or the
       ``(params, coords)`` of ``jaxgran.grid``.
