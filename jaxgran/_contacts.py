@@ -459,28 +459,53 @@ def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
 _build_jit = jax.jit(build, static_argnums=(2, 3, 4, 5, 6, 7), static_argnames=("colouring",))
 
 
-def _hexagonal(xs, rs, skin, sample=1000, chunk=100):
+def _near_pairs(xs, rs, skin):
+    """(i, j, d): every ordered pair of distinct concrete positions closer than
+    r_i + r_j + ``skin``, and d = x_j - x_i (NumPy, on the host).  Found through cells of
+    2 r_max + skin, each particle against the nine cells around its own: memory and time
+    follow N, not N^2 (a pair-by-pair matrix of 4000 particles is 256 MB)."""
+    n = len(xs)
+    cells = np.floor((xs - xs.min(axis=0)) / (2 * rs.max() + skin)).astype(np.int64) + 1
+    width = int(cells[:, 0].max()) + 2                   # a border column: no row wraps
+    key = cells[:, 1] * width + cells[:, 0]
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    i_all, j_all = [], []
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            target = key + dy * width + dx
+            lo = np.searchsorted(sorted_key, target, "left")
+            reps = np.searchsorted(sorted_key, target, "right") - lo
+            i = np.repeat(np.arange(n), reps)
+            first = np.repeat(np.cumsum(reps) - reps, reps)
+            i_all.append(i)
+            j_all.append(order[np.repeat(lo, reps) + np.arange(len(i)) - first])
+    i, j = np.concatenate(i_all), np.concatenate(j_all)
+    d = xs[j] - xs[i]
+    cut = rs[i] + rs[j] + skin
+    near = (np.sum(d * d, -1) < cut * cut) & (i != j)
+    return i[near], j[near], d[near]
+
+
+def _hexagonal(xs, rs, skin, sample=1000, pairs=None):
     """Whether the candidate pairs of concrete positions ``xs`` form a hexagonal packing:
     bond order |psi_6| > ``HEXATIC_MIN``, measured on the pairs of at most ``sample``
-    evenly spaced particles (NumPy, on the host, ``chunk`` rows at a time)."""
-    rows = np.unique(np.linspace(0, len(xs) - 1, min(sample, len(xs))).astype(int))
-    total, count = 0j, 0
-    for part in np.array_split(rows, max(1, len(rows) // chunk)):
-        d = xs[None, :, :] - xs[part, None, :]
-        cut = rs[part, None] + rs[None, :] + skin
-        near = (np.sum(d * d, -1) < cut * cut) & (part[:, None] != np.arange(len(xs))[None, :])
-        total += np.sum(np.exp(6j * np.arctan2(d[..., 1][near], d[..., 0][near])))
-        count += int(near.sum())
-    return count > 0 and abs(total / count) > HEXATIC_MIN
+    evenly spaced particles (``pairs``: ``_near_pairs``'s, if at hand)."""
+    i, _, d = _near_pairs(xs, rs, skin) if pairs is None else pairs
+    rows = np.zeros(len(xs), bool)
+    rows[np.unique(np.linspace(0, len(xs) - 1, min(sample, len(xs))).astype(int))] = True
+    d = d[rows[i]]
+    return len(d) > 0 and abs(np.mean(np.exp(6j * np.arctan2(d[:, 1], d[:, 0])))) > HEXATIC_MIN
 
 
-def choose_colouring(solver, xs, rs, skin) -> str:
+def choose_colouring(solver, xs, rs, skin, pairs=None) -> str:
     """``solver.colouring``, or for None: "lattice" for a hexagonal packing of at least
     ``LATTICE_MIN_N`` particles, else "greedy" (where the longer compilation of the
-    lattice colouring's rebuild would not pay for itself in a typical run)."""
+    lattice colouring's rebuild would not pay for itself in a typical run).  ``pairs``:
+    ``_near_pairs(xs, rs, skin)``, if at hand."""
     if solver.colouring is not None:
         return solver.colouring
-    return "lattice" if len(xs) >= LATTICE_MIN_N and _hexagonal(xs, rs, skin) else "greedy"
+    return "lattice" if len(xs) >= LATTICE_MIN_N and _hexagonal(xs, rs, skin, pairs=pairs) else "greedy"
 
 
 def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None) -> ContactCache:
@@ -504,10 +529,10 @@ def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None
     h = 2 * rs.max() + skin
     cells = np.floor((xs - xs.min(axis=0)) / h).astype(np.int64)
     _, occ = np.unique(cells[:, 1] * (cells[:, 0].max() + 1) + cells[:, 0], return_counts=True)
+    colouring_open = old is None and solver.colouring is None and len(xs) >= LATTICE_MIN_N
+    pairs = _near_pairs(xs, rs, skin) if len(xs) <= EXACT_COUNT_N or colouring_open else None
     if len(xs) <= EXACT_COUNT_N:
-        d = xs[:, None, :] - xs[None, :, :]
-        cut = rs[:, None] + rs[None, :] + skin
-        nn = int(((np.sum(d * d, -1) < cut * cut).sum(1) - 1).max())
+        nn = int(np.bincount(pairs[0], minlength=len(xs)).max())
     else:  # large N: bound the neighbours by the densest cell's block of nine
         nn = int(9 * occ.max())
 
@@ -520,7 +545,7 @@ def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None
     k_cell = size(solver.max_per_cell, occ.max(), 4, old and old.max_per_cell, OVERFLOW_CELL)
     k_nbr = size(solver.max_neighbors, nn, 8, old and old.max_neighbors, OVERFLOW_NEIGHBORS)
     rounds = COLOR_ROUNDS if old is None else old.color_rounds * (2 if bits & OVERFLOW_COLORS else 1)
-    colouring = old.colouring if old is not None else choose_colouring(solver, xs, rs, skin)
+    colouring = old.colouring if old is not None else choose_colouring(solver, xs, rs, skin, pairs)
     trial = None
     if solver.max_colors is not None:
         k_col = solver.max_colors

@@ -72,6 +72,22 @@ def test_the_papers_pile_takes_as_few_colours_as_its_most_crowded_sphere():
         assert cache.max_colors == delta + 1                  # one spare
 
 
+def test_the_host_pair_search_by_cells_finds_exactly_the_pairs_of_a_brute_force_search():
+    # sizing runs on the host: polydisperse, clustered, with a far outlier and a coincident pair
+    rng = np.random.default_rng(3)
+    xs = np.concatenate([rng.uniform(0, 0.02, (300, 2)), rng.normal(0.03, 1e-3, (100, 2)), [[0.5, -0.2]]])
+    xs[1] = xs[0]
+    rs = rng.uniform(3e-4, 8e-4, len(xs))
+    skin = 2e-4
+    i, j, d = _contacts._near_pairs(xs, rs, skin)
+    diff = xs[None, :, :] - xs[:, None, :]                        # x_j - x_i
+    near = np.sum(diff * diff, -1) < (rs[:, None] + rs[None, :] + skin) ** 2
+    np.fill_diagonal(near, False)
+    assert len(i) == int(near.sum()) > len(xs)
+    assert sorted(zip(i.tolist(), j.tolist())) == sorted(zip(*np.nonzero(near)))
+    np.testing.assert_array_equal(d, xs[j] - xs[i])
+
+
 def test_the_lattice_colouring_is_chosen_for_large_hexagonal_packings_only():
     skin = 0.4 * R
     hexagonal = falling_pile("b", relaxed=False)[2].x
