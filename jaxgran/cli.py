@@ -333,16 +333,16 @@ def _add_crackmap(sub):
     return p
 
 
-def _use_cpu_devices(k, parser):
-    """One JAX CPU device per core (or ``k``), so that ``jaxgran.sweep`` maps its members on
-    every core; possible only before JAX's first computation (a ``--workers`` that comes too
-    late, as in a process that already ran JAX, is an error; the default then keeps the
-    devices there are)."""
+def _use_cpu_devices(k, members, parser):
+    """One JAX CPU device per core (or ``k``; never more than the ``members``), so that
+    ``jaxgran.sweep`` maps its members on every core; possible only before JAX's first
+    computation (a ``--workers`` that comes too late, as in a process that already ran JAX,
+    is an error; the default then keeps the devices there are)."""
     import os
 
     import jax
     try:         # on an accelerator the CPU devices go unused: harmless
-        jax.config.update("jax_num_cpu_devices", k or os.cpu_count() or 1)
+        jax.config.update("jax_num_cpu_devices", k or max(1, min(os.cpu_count() or 1, members)))
     except RuntimeError as e:
         if k is not None:
             parser.error(f"--workers {k}: {e}")
@@ -350,7 +350,7 @@ def _use_cpu_devices(k, parser):
 
 def _run_crackmap(args, parser):
     if args.engine == "cd":
-        _use_cpu_devices(args.workers, parser)
+        _use_cpu_devices(args.workers, len(args.mu_wall) * len(args.eps) * args.seeds, parser)
     _check_run_options(args, parser)
     from . import crackmap
 
