@@ -67,7 +67,7 @@ def allocate_members(scene: Scene, state: State, solver: Solver, bits: int = 0) 
         first = list(range(len(xs)))
     else:
         # a grid over parameters starts its members from one state: size and build each
-        # distinct state once (host work of about 0.3 s per build on the paper's pile)
+        # distinct state once (host sizing and a build each, per member before)
         seen = {}
         first = [seen.setdefault((x.tobytes(), v.tobytes()), b) for b, (x, v) in enumerate(zip(xs, vs))]
         olds = [None] * len(xs)
