@@ -6,7 +6,8 @@ against itself run one member at a time -- all in one process.
 1. the paper's fall (preset b, relaxed pile, 0.1 s) at dt = 2e-5 s, 20 sweeps:
    wall time with compilation apart, and ``jaxgran.ed.simulate`` on the same
    state, at ED's default tc and at the accuracy chart's converged tc (matched
-   accuracy), and the "paper" preset against both; the work per chunk;
+   accuracy), and the "paper" preset against both; the work per chunk (contacts, particles
+   swept per step, capacity) beside its wall time;
 2. ``jax.vmap`` of ``rollout`` over B (mu, eps) sets against the same runs one
    after another (throughput ratio), and whether the members equal their single
    runs (the loop with the default solve over the particles taking part, the batch
@@ -35,6 +36,7 @@ import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
 import jaxgran.ed  # noqa: E402
+from jaxgran import _active  # noqa: E402
 from jaxgran.scenes import falling_pile  # noqa: E402
 
 from harness import setup  # noqa: E402
@@ -55,6 +57,30 @@ def timed(f, *a, repeat=1, **kw):
         jax.block_until_ready(out)
         best = min(best, time.perf_counter() - t)
     return best, out
+
+
+def work_by_chunk(scene, params, state, solver, t_end, chunks=10):
+    """Print the work beside the cost, chunk by chunk: the contacts carrying an impulse at
+    the chunk's end, the particles the sweeps ran over per step (the small system's
+    capacity, or N when solved dense) and the wall time per step."""
+    n = int(round(t_end / solver.dt)) // chunks
+    k = _active.capacity(solver.compact, scene.n, solver.sweeps)
+    run = jax.jit(lambda s: jg.rollout(scene, params, s, solver, n))
+    st = jg.init_contacts(scene, state, solver)
+    jax.block_until_ready(run(st))                                   # compile
+    print(f"  work by chunk of {n} steps (capacity {k} of {scene.n} particles):")
+    print(f"  {'t end (ms)':>10} {'contacts':>9} {'swept/step':>11} {'ms/step':>8}")
+    for c in range(chunks):
+        t0 = time.perf_counter()
+        out, _, info = jax.block_until_ready(run(st))
+        if int(info["overflow"]):                                    # regrow from the chunk's start, redo
+            st = jg.init_contacts(scene, st.replace(contacts=None), solver)
+            run = jax.jit(lambda s: jg.rollout(scene, params, s, solver, n))
+            out, _, info = jax.block_until_ready(run(st))
+        wall = time.perf_counter() - t0
+        st = out
+        print(f"  {float(st.t) * 1e3:>10.1f} {int(info['n_contacts']):>9d} {float(info['mean_swept']):>11.0f} "
+              f"{wall / n * 1e3:>8.2f}", flush=True)
 
 
 def fall(args):
@@ -81,9 +107,11 @@ def fall(args):
     row(f"fall {t_end} s, CD dense (Solver(compact=1.0))", f"{t_dense:.2f} s",
         f"v_cm {float(np.mean(np.asarray(fin_d.v)[:, 1])):.3f} m/s; {t_dense / t_ed:.1f}x ED; "
         f"the solve over the particles taking part is {t_dense / t_cd:.2f}x faster")
+    work_by_chunk(scene, params, state, solver, t_end)
     n_slots = int(fin.contacts.partner.size) + len(scene.walls.present()) * scene.n
-    row("CD work per sweep", f"{n_slots} slots", f"contacts carrying an impulse at the end: see info; "
-        f"mean sweeps {info['mean_sweeps']:.1f}")
+    k = _active.capacity(solver.compact, scene.n, solver.sweeps)
+    row("CD work per sweep", f"{n_slots} slots dense", f"particles swept per step {info['mean_swept']:.0f} of "
+        f"{scene.n} (capacity {k}); mean sweeps {info['mean_sweeps']:.1f}; per chunk: printed above")
     # At matched accuracy: ED converged in its TC model (the accuracy chart's reference,
     # docs/accuracy.md: ED's default tc = 1e-5 s moves the fall by more than a seed
     # spread), against CD at 20 sweeps and at the "paper" preset (5 sweeps, within ED's
