@@ -62,9 +62,9 @@ def timed(f, *a, repeat=1, **kw):
 def work_by_chunk(scene, params, state, solver, t_end, chunks=10):
     """Print the work beside the cost, chunk by chunk: the contacts carrying an impulse at
     the chunk's end, the particles the sweeps ran over per step (the small system's
-    capacity, or N when solved dense) and the wall time per step."""
+    capacity, or N when solved dense) and the wall time per step; returns the capacity."""
     n = int(round(t_end / solver.dt)) // chunks
-    k = _active.capacity(solver.compact, scene.n, solver.sweeps)
+    k = _active.capacity(solver.compact, scene.n, solver.sweeps)      # the small system's size
     run = jax.jit(lambda s: jg.rollout(scene, params, s, solver, n))
     st = jg.init_contacts(scene, state, solver)
     jax.block_until_ready(run(st))                                   # compile
@@ -73,14 +73,14 @@ def work_by_chunk(scene, params, state, solver, t_end, chunks=10):
     for c in range(chunks):
         t0 = time.perf_counter()
         out, _, info = jax.block_until_ready(run(st))
-        if int(info["overflow"]):                                    # regrow from the chunk's start, redo
+        if int(info["overflow"]):            # regrow from the chunk's start (new shapes: jit retraces), redo
             st = jg.init_contacts(scene, st.replace(contacts=None), solver)
-            run = jax.jit(lambda s: jg.rollout(scene, params, s, solver, n))
             out, _, info = jax.block_until_ready(run(st))
         wall = time.perf_counter() - t0
         st = out
         print(f"  {float(st.t) * 1e3:>10.1f} {int(info['n_contacts']):>9d} {float(info['mean_swept']):>11.0f} "
               f"{wall / n * 1e3:>8.2f}", flush=True)
+    return k
 
 
 def fall(args):
@@ -107,9 +107,8 @@ def fall(args):
     row(f"fall {t_end} s, CD dense (Solver(compact=1.0))", f"{t_dense:.2f} s",
         f"v_cm {float(np.mean(np.asarray(fin_d.v)[:, 1])):.3f} m/s; {t_dense / t_ed:.1f}x ED; "
         f"the solve over the particles taking part is {t_dense / t_cd:.2f}x faster")
-    work_by_chunk(scene, params, state, solver, t_end)
+    k = work_by_chunk(scene, params, state, solver, t_end)
     n_slots = int(fin.contacts.partner.size) + len(scene.walls.present()) * scene.n
-    k = _active.capacity(solver.compact, scene.n, solver.sweeps)
     row("CD work per sweep", f"{n_slots} slots dense", f"particles swept per step {info['mean_swept']:.0f} of "
         f"{scene.n} (capacity {k}); mean sweeps {info['mean_sweeps']:.1f}; per chunk: printed above")
     # At matched accuracy: ED converged in its TC model (the accuracy chart's reference,

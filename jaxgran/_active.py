@@ -36,8 +36,8 @@ import jax.numpy as jnp
 
 from ._solver import Solution, gauss_seidel, split_target
 
-__all__ = ["solve", "capacity", "screen_margin", "dense_if_transformed", "taking_part", "COMPACT_MIN_N", "COMPACT_MIN_SWEEPS", "COMPACT_FRACTION",
-           "SCREEN_MARGIN"]
+__all__ = ["solve", "capacity", "screen_margin", "dense_if_transformed", "taking_part", "COMPACT_MIN_N",
+           "COMPACT_MIN_SWEEPS", "COMPACT_FRACTION", "SCREEN_MARGIN"]
 
 COMPACT_MIN_N = 1000
 """Below this many particles ``Solver(compact=None)`` solves dense: a small scene's solve

@@ -459,13 +459,19 @@ def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
 _build_jit = jax.jit(build, static_argnums=(2, 3, 4, 5, 6, 7), static_argnames=("colouring",))
 
 
+def _cell_of(xs, rs, skin):
+    """(N, 2) int: each concrete position's cell of side 2 r_max + skin (NumPy, on the host),
+    so that every pair closer than r_i + r_j + skin lies in the same or adjacent cells."""
+    return np.floor((xs - xs.min(axis=0)) / (2 * rs.max() + skin)).astype(np.int64)
+
+
 def _near_pairs(xs, rs, skin):
     """(i, j, d): every ordered pair of distinct concrete positions closer than
     r_i + r_j + ``skin``, and d = x_j - x_i (NumPy, on the host).  Found through cells of
     2 r_max + skin, each particle against the nine cells around its own: memory and time
     follow N, not N^2 (a pair-by-pair matrix of 4000 particles is 256 MB)."""
     n = len(xs)
-    cells = np.floor((xs - xs.min(axis=0)) / (2 * rs.max() + skin)).astype(np.int64) + 1
+    cells = _cell_of(xs, rs, skin) + 1
     width = int(cells[:, 0].max()) + 2                   # a border column: no row wraps
     key = cells[:, 1] * width + cells[:, 0]
     order = np.argsort(key, kind="stable")
@@ -526,8 +532,7 @@ def allocate(x, radius, n_walls, solver, old: ContactCache | None = None, v=None
     skin = max(skin, 3.0 * vmax * solver.dt)
     if old is not None:
         skin = max(skin, old.skin * (2.0 if bits & OVERFLOW_SKIN else 1.0))
-    h = 2 * rs.max() + skin
-    cells = np.floor((xs - xs.min(axis=0)) / h).astype(np.int64)
+    cells = _cell_of(xs, rs, skin)
     _, occ = np.unique(cells[:, 1] * (cells[:, 0].max() + 1) + cells[:, 0], return_counts=True)
     colouring_open = old is None and solver.colouring is None and len(xs) >= LATTICE_MIN_N
     pairs = _near_pairs(xs, rs, skin) if len(xs) <= EXACT_COUNT_N or colouring_open else None

@@ -223,8 +223,9 @@ class Solver:
               about half the particles take part, and a sweep costs half); when they
               do not, or the small system missed a contact (checked at the end of
               the step), the step is solved again, then dense, so no contact is
-              skipped (``jaxgran._active``).  1 always solves dense; ``None``: 0.4 for at least 1000 particles and 10 sweeps,
-              else 1 (with fewer sweeps its 2 s longer compilation does not pay).
+              skipped (``jaxgran._active``).  1 always solves dense; ``None``: 0.4
+              for at least 1000 particles and 10 sweeps, else 1 (with fewer sweeps
+              its 2 s longer compilation does not pay).
               Under ``jax.vmap`` both branches run, and under ``jax.grad`` the
               branches cost more than the small system saves: vmapped or
               reverse-differentiated runs should set 1 (``sweep`` and ``sensitivity``
