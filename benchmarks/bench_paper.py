@@ -83,6 +83,11 @@ def work_by_chunk(scene, params, state, solver, t_end, chunks=10):
     return k
 
 
+def jaxgran_kernel(solver):
+    from jaxgran import _native
+    return _native.kernel_for(solver)
+
+
 def fall(args):
     print("\n1. the paper's fall (preset b, relaxed pile)")
     t_end = 0.02 if args.quick else 0.1
@@ -98,15 +103,20 @@ def fall(args):
     v_cd = float(np.mean(np.asarray(fin.v)[:, 1]))
     info = rec["info"]
     row(f"fall {t_end} s, ED", f"{t_ed:.2f} s", f"v_cm {v_ed:.3f} m/s")
-    row(f"fall {t_end} s, CD dt 2e-5 20 sweeps", f"{t_cd:.2f} s",
+    row(f"fall {t_end} s, CD dt 2e-5 20 sweeps ({jaxgran_kernel(solver)} kernel)", f"{t_cd:.2f} s",
         f"v_cm {v_cd:.3f} m/s; first call {first:.1f} s (compilation {first - t_cd:.1f} s)")
     row("CD / ED time", f"{t_cd / t_ed:.1f}x", "goal <= 10x, stretch <= 3x")
-    dense = solver.replace(compact=1.0)          # every slot in every sweep: the solve before session 11
-    jg.simulate(scene, params, state, dense, t_end, record=("states",))
-    t_dense, (fin_d, _) = timed(jg.simulate, scene, params, state, dense, t_end, record=("states",))
-    row(f"fall {t_end} s, CD dense (Solver(compact=1.0))", f"{t_dense:.2f} s",
-        f"v_cm {float(np.mean(np.asarray(fin_d.v)[:, 1])):.3f} m/s; {t_dense / t_ed:.1f}x ED; "
-        f"the solve over the particles taking part is {t_dense / t_cd:.2f}x faster")
+    # the vectorised colour passes (Solver(kernel="xla")): over the particles taking part
+    # (the default before session 13) and over every slot (before session 11)
+    xla_runs = {}
+    for label, sv in (("xla kernel, compact", solver.replace(kernel="xla")),
+                      ("xla kernel, dense", solver.replace(kernel="xla", compact=1.0))):
+        jg.simulate(scene, params, state, sv, t_end, record=("states",))
+        t_x, (fin_x, _) = timed(jg.simulate, scene, params, state, sv, t_end, record=("states",))
+        xla_runs[label] = t_x
+        row(f"fall {t_end} s, CD {label} (Solver(kernel='xla'{', compact=1.0' if 'dense' in label else ''}))",
+            f"{t_x:.2f} s", f"v_cm {float(np.mean(np.asarray(fin_x.v)[:, 1])):.3f} m/s; {t_x / t_ed:.1f}x ED; "
+            f"the default kernel ({jaxgran_kernel(solver)}) is {t_x / t_cd:.2f}x faster")
     k = work_by_chunk(scene, params, state, solver, t_end)
     n_slots = int(fin.contacts.partner.size) + len(scene.walls.present()) * scene.n
     row("CD work per sweep", f"{n_slots} slots dense", f"particles swept per step {info['mean_swept']:.0f} of "
@@ -181,7 +191,15 @@ def grad(args):
     g(p0.mu_wall).block_until_ready()
     t_f, _ = timed(fwd, p0.mu_wall, repeat=2)
     t_g, dg = timed(g, p0.mu_wall, repeat=2)
-    row(f"grad / forward, {n_steps} steps (N = 400)", f"{t_g / t_f:.2f}x", f"forward {t_f:.2f} s, grad {t_g:.2f} s")
+    row(f"grad / forward, {n_steps} steps (N = 400)", f"{t_g / t_f:.2f}x",
+        f"forward {t_f:.2f} s ({jaxgran_kernel(solver)} kernel), grad {t_g:.2f} s (derivatives through the xla sweeps)")
+    if jaxgran_kernel(solver) != "xla":
+        xsolver = solver.replace(kernel="xla")
+        fwd_x = jax.jit(lambda m: jnp.mean(jg.rollout(scene, p0.replace(mu_wall=m), state, xsolver, n_steps,
+                                                      every=50)[0].x[:, 1]))
+        fwd_x(p0.mu_wall).block_until_ready()
+        t_fx, _ = timed(fwd_x, p0.mu_wall, repeat=2)
+        row(f"grad / forward with kernel='xla', {n_steps} steps", f"{t_g / t_fx:.2f}x", f"forward {t_fx:.2f} s")
     for n in ((100, 1000) if args.quick else (100, 1000, 10000)):
         every = max(1, int(round(np.sqrt(n))))
         while n % every:

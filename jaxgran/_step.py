@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _active, _contacts
+from . import _active, _contacts, _native
 from ._contacts import ContactCache, allocate, rebuild_if_needed, relative_spread
 from ._record import step_observables
 from ._solver import (Contacts, Solution, compensated, pair_contacts, slot_impulse, two_sum,
@@ -136,9 +136,15 @@ def start_velocities(scene: Scene, state: State, solver: Solver, friction: bool,
 
 def solve_impulses(scene: Scene, params: Params, state: State, solver: Solver, friction: bool,
                    prep: Prepared) -> Solution:
-    """Stage 2: the Gauss-Seidel sweeps from the start velocities (``start_velocities``), over
-    the particles that take part when they fit ``Solver.compact`` (``_active.solve``)."""
+    """Stage 2: the Gauss-Seidel sweeps from the start velocities (``start_velocities``): by
+    the compiled loop over the listed contacts (``Solver.kernel`` "numba", ``_native``), or
+    by the vectorised passes over the particles that take part when they fit
+    ``Solver.compact`` (``_active.solve``)."""
     v0, w0 = start_velocities(scene, state, solver, friction, prep)
+    if _native.kernel_for(solver) == "numba":
+        sol = _native.gauss_seidel(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius,
+                                   scene.q, solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt)
+        return sol if friction else sol._replace(omega=state.omega)
     sol = _active.solve(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
                         solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt, solver.accelerate,
                         _active.capacity(solver.compact, state.x.shape[0], solver.sweeps),

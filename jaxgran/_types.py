@@ -229,7 +229,14 @@ class Solver:
               Under ``jax.vmap`` both branches run, and under ``jax.grad`` the
               branches cost more than the small system saves: vmapped or
               reverse-differentiated runs should set 1 (``sweep`` and ``sensitivity``
-              do).
+              do).  Not used by the "numba" kernel, which lists the contacts itself.
+    kernel:   what runs the sweeps: "xla" (the colour passes, vectorised over the
+              particles: any device, every transform) or "numba" (one compiled loop
+              over the contacts that can take an impulse, in the same colour order,
+              called by XLA inside the compiled step; CPU only).  Both give the same
+              impulses to round-off; derivatives are always taken through "xla"'s
+              sweeps.  ``None``: "numba" on a CPU backend unless ``accelerate``,
+              else "xla" (``jaxgran._native``).
     """
 
     dt: float = static(default=1e-5)
@@ -244,6 +251,7 @@ class Solver:
     max_colors: Optional[int] = static(default=None)
     colouring: Optional[str] = static(default=None)
     compact: Optional[float] = static(default=None)
+    kernel: Optional[str] = static(default=None)
 
     def __post_init__(self):
         for name, typ in (("dt", float), ("tol", float), ("overlap_relax", float)):
@@ -281,6 +289,11 @@ class Solver:
             if not 0 < self.compact <= 1:
                 raise ValueError(f"Solver.compact must be in (0, 1] or None, got {self.compact!r}")
             object.__setattr__(self, "compact", float(self.compact))
+        if self.kernel is not None and self.kernel not in KERNELS:
+            raise ValueError(f"Solver.kernel must be one of {KERNELS} or None, got {self.kernel!r}")
+        if self.kernel == "numba" and self.accelerate:
+            raise ValueError("Solver.kernel='numba' has no Nesterov acceleration: with accelerate=True "
+                             "use kernel='xla' or None")
         if self.friction is not None and not isinstance(self.friction, bool):
             raise TypeError(f"Solver.friction must be True, False or None, got {self.friction!r}")
 
@@ -296,6 +309,9 @@ class Solver:
             raise ValueError(f"unknown Solver preset {name!r}; the presets are {sorted(SOLVER_PRESETS)}")
         return cls(**{**SOLVER_PRESETS[name], **overrides})
 
+
+KERNELS = ("xla", "numba")
+"""The sweep kernels ``Solver.kernel`` names (``_native``)."""
 
 COLOURINGS = ("greedy", "lattice")
 """The contact colourings ``Solver.colouring`` names (``_contacts._structure``)."""

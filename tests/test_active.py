@@ -14,7 +14,7 @@ from jaxgran import _active, _step, _solver
 from jaxgran.scenes import falling_pile
 
 DT = 2e-5
-SOLVER = jg.Solver(dt=DT, sweeps=10, compact=1.0)
+SOLVER = jg.Solver(dt=DT, sweeps=10, compact=1.0, kernel="xla")   # the small system is the xla kernel's
 
 
 def prepared(scene, params, state, solver=SOLVER):

@@ -81,8 +81,10 @@ def lowered_size(scene, params, state, solver, record=()):
 
 
 def test_a_frictionless_scene_compiles_no_friction_or_rotation():
+    # the program's size is measured with the vectorised sweeps, which are part of it; the
+    # compiled loop (kernel "numba") skips friction by a flag (tests/test_kernel.py)
     scene, state = channel()
-    solver = jg.Solver(dt=1e-4, sweeps=3)
+    solver = jg.Solver(dt=1e-4, sweeps=3, kernel="xla")
     state = jg.init_contacts(scene, state, solver)
     rough = lowered_size(scene, jg.Params(eps=0.9, mu=0.5, beta0=0.2), state, solver)
     smooth = lowered_size(scene, jg.Params(eps=0.9, mu=0.0, beta0=0.2), state, solver)

@@ -1,0 +1,165 @@
+"""The compiled sweep loop (``Solver(kernel="numba")``, ``jaxgran._native``) makes the very
+updates of the vectorised colour passes (``kernel="xla"``): the same impulses to float
+round-off on the paper's pile, under ``vmap`` each member's own result, and derivatives
+taken through the vectorised sweeps."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from jaxgran import _native, _solver, _step
+from jaxgran.scenes import box_gas, falling_pile
+
+DT = 2e-5
+XLA = jg.Solver(dt=DT, sweeps=20, kernel="xla", compact=1.0)
+
+
+@functools.lru_cache(maxsize=None)
+def released_pile():
+    """The paper's pile (preset b) at its release: 446 impacts, wall contacts."""
+    scene, params, state = falling_pile("b")
+    return scene, params, jg.init_contacts(scene, state, XLA)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def prepared(scene, params, state, solver, friction=True):
+    """(start velocities, spins, pair slots, wall slots, warm start) of one step."""
+    prep = _step.prepare_contacts(scene, params, state, solver, friction)
+    v0, w0 = _step.start_velocities(scene, state, solver, friction, prep)
+    return v0, w0, prep.pairs, prep.walls, prep.warm
+
+
+@functools.partial(jax.jit, static_argnames=("kernel", "sweeps", "tol", "friction"))
+def solved(args, params, mass, radius, q, *, kernel, sweeps=20, tol=0.0, friction=True):
+    v0, w0, pairs, walls, warm = args
+    solve = _native.gauss_seidel if kernel == "numba" else _solver.gauss_seidel
+    return solve(v0, w0, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, 0.2, DT)
+
+
+def assert_round_off(a, b, rel=1e-5):
+    """Each array of solution ``a`` equals ``b``'s to ``rel`` of its largest value (the
+    residual, a velocity change, to ``rel`` of the largest velocity)."""
+    scale_v = float(jnp.max(jnp.abs(a.vel)))
+    assert abs(float(a.residual) - float(b.residual)) <= rel * scale_v
+    assert int(a.sweeps) == int(b.sweeps)
+    for name in ("vel", "omega", "v_split", "impulses"):
+        for x, y in zip(jax.tree_util.tree_leaves(getattr(a, name)), jax.tree_util.tree_leaves(getattr(b, name)),
+                        strict=True):
+            x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+            scale = np.max(np.abs(x), initial=0.0)
+            np.testing.assert_allclose(y, x, rtol=0, atol=rel * scale + 1e-30, err_msg=name)
+
+
+def test_numba_kernel_equals_the_vectorised_passes_at_the_release():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA)
+    assert int(jnp.sum(args[2].impact)) > 100 and int(jnp.sum(args[3].valid)) > 0
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
+    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
+    assert float(jnp.max(a.impulses[2])) > 0          # the walls took part
+    assert_round_off(a, b)
+
+
+def test_numba_kernel_equals_the_vectorised_passes_without_friction():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA, False)
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", friction=False)
+    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", friction=False)
+    assert_round_off(a, b)
+    # friction off: no tangential impulse and no spin change is computed
+    np.testing.assert_array_equal(np.asarray(b.omega), np.asarray(args[1]))
+    assert not np.any(np.asarray(b.impulses[1]))
+
+
+def test_numba_kernel_equals_the_vectorised_passes_in_float64(x64):
+    scene, params, state = falling_pile("b", n=200, relaxed=False)
+    solver = XLA.replace(sweeps=10)
+    state = jg.init_contacts(scene, state, solver)
+    state, _ = jg.simulate(scene, params, state, solver, 50 * DT, record=(), progress=False)
+    args = prepared(scene, params, state, solver)
+    assert args[0].dtype == jnp.float64 and int(jnp.sum(args[2].valid)) > 0
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", sweeps=10)
+    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", sweeps=10)
+    assert_round_off(a, b, rel=1e-12)
+
+
+def test_numba_kernel_stops_at_the_same_sweep_with_tol():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA)
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", sweeps=100, tol=1e-4)
+    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", sweeps=100, tol=1e-4)
+    assert 1 < int(a.sweeps) < 100
+    assert int(b.sweeps) == int(a.sweeps)
+    assert_round_off(a, b)
+
+
+def test_numba_kernel_under_vmap_gives_each_members_own_result():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA)
+    mus = jnp.array([0.0, 0.3, 1.0], jnp.float32)
+    batch = jax.vmap(lambda mu: solved(args, params.replace(mu=mu), scene.mass, scene.radius, scene.q,
+                                       kernel="numba"))(mus)
+    for k, mu in enumerate(mus):
+        one = solved(args, params.replace(mu=mu), scene.mass, scene.radius, scene.q, kernel="numba")
+        for x, y in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(batch), strict=True):
+            np.testing.assert_array_equal(np.asarray(y)[k], np.asarray(x))
+
+
+def test_gradient_through_the_numba_kernel_is_the_vectorised_ones():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA)
+
+    def loss(mu, kernel):
+        sol = solved(args, params.replace(mu=mu), scene.mass, scene.radius, scene.q, kernel=kernel, sweeps=5)
+        return jnp.sum(sol.omega ** 2)
+
+    mu = jnp.asarray(params.mu, jnp.float32)
+    g_xla = jax.grad(loss)(mu, "xla")
+    g_numba = jax.grad(loss)(mu, "numba")
+    assert float(jnp.abs(g_xla)) > 0
+    # the same derivative program, compiled within another one: equal to an ulp
+    np.testing.assert_allclose(float(g_numba), float(g_xla), rtol=1e-6)
+
+
+def test_a_scene_without_walls_runs_through_the_numba_kernel():
+    # two spheres colliding head on in free space: momentum is conserved exactly
+    scene, params, _ = box_gas(2)
+    scene = scene.replace(walls=jg.Walls())
+    x = jnp.array([[0.0, 0.0], [1.5e-3, 0.0]], jnp.float32)
+    v = jnp.array([[0.2, 0.0], [-0.2, 0.0]], jnp.float32)
+    state = jg.State(x=x, v=v, omega=jnp.zeros(2, jnp.float32))
+    solver = jg.Solver(dt=1e-5, sweeps=5, kernel="numba")
+    params = params.replace(eps=0.5)
+    final, _ = jg.simulate(scene, params, state, solver, 3e-3, record=(), progress=False)
+    np.testing.assert_allclose(np.asarray(final.v), [[-0.1, 0.0], [0.1, 0.0]], atol=1e-6)
+
+
+def test_a_short_fall_is_the_same_with_either_kernel():
+    scene, params, state = released_pile()
+    runs = {}
+    for kernel in ("xla", "numba"):
+        solver = jg.Solver(dt=DT, sweeps=10, kernel=kernel, compact=1.0)
+        runs[kernel], _ = jg.simulate(scene, params, state, solver, 40 * DT, record=(), progress=False)
+    # round-off only: 40 steps of the pile part by far less than a sphere's resolution
+    np.testing.assert_allclose(np.asarray(runs["numba"].x), np.asarray(runs["xla"].x), rtol=0, atol=1e-8)   # a few float32 ulps of 0.03 m
+    np.testing.assert_allclose(np.asarray(runs["numba"].v), np.asarray(runs["xla"].v), rtol=0, atol=1e-5)
+
+
+def test_numba_kernel_default_on_cpu_and_not_with_accelerate():
+    assert _native.kernel_for(jg.Solver()) == ("numba" if jax.default_backend() == "cpu" else "xla")
+    assert _native.kernel_for(jg.Solver(accelerate=True)) == "xla"
+    assert _native.kernel_for(jg.Solver(kernel="xla")) == "xla"
+
+
+def test_an_unknown_kernel_is_an_error_naming_it():
+    with pytest.raises(ValueError, match="'fortran'"):
+        jg.Solver(kernel="fortran")
+
+
+def test_numba_kernel_with_accelerate_is_an_error():
+    with pytest.raises(ValueError, match="accelerate"):
+        jg.Solver(kernel="numba", accelerate=True)
