@@ -1,9 +1,10 @@
 """The Gauss-Seidel sweeps of one step as one compiled loop (numba), and the XLA FFI
 handler that calls it (``_native`` binds it into JAX).
 
-The loop makes the same updates as ``_solver._pass``, operation for operation in the
-arrays' precision, over the slots that can change anything (``solve``).  Importing this
-module compiles the handler, or loads it from numba's cache next to this file.
+The loop makes the updates of ``_solver._pass`` in the arrays' precision (to round-off:
+see ``solve``), over the slots that can change anything.  ``make_handler`` compiles the
+handler for one precision, or loads it from numba's cache next to this file (cold: about
+20 s; cached: 0.6 s).
 """
 
 import numpy as np
@@ -43,6 +44,13 @@ def _member(ptrs, k, b, size, like):
     return carray(_pointer(_buffer(ptrs, k)[0], like), (b + 1) * size)[b * size:(b + 1) * size]
 
 
+# columns of a listed pair's row: normal, inverse masses W_n, W_t, targets, start gap and
+# normal velocity, time-of-impact factor, radii, inverse masses and inertias of both ends,
+# then the accumulated impulses and correction
+_NX, _NY, _IMN, _IMT, _TN, _TT, _GAP, _UN0, _TOI, _RI, _RP, _MI, _MP, _II, _IP, _PN, _PT, _Q, _MN, _MT = range(20)
+_NV = 20
+
+
 @njit(inline="always")
 def wake(i, moved, live, order, n_live, n_end, slot_of):
     """Particle i has moved: its waiting candidates join their colours' live lists."""
@@ -60,9 +68,13 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
           inv_m, inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept):
     """One member.  ``vel``, ``omg``, ``pn``, ``pt``, ``wpn``, ``wpt`` hold the start
     values and are updated in place; ``vs`` (zeros) receives the split velocity.
-    ``consts`` = (0, dt/2, dt, relax, tol, inf) in the arrays' dtype, so that every
-    operation stays in that precision, in the order of ``_solver._pass``."""
-    zero, half_dt, dt, relax, tol, inf = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
+    ``consts`` = (0, dt/2, dt, relax, tol, inf, 1/dt) in the arrays' dtype, so that every
+    operation stays in that precision, in the order of ``_solver._pass``, except that the
+    pairs' and the correction's divisions by W_n, W_t and dt are multiplications by
+    reciprocals computed once per step (a division is the longest step of a contact
+    update's dependency chain: 1.35 -> 1.08 ms for 20 sweeps in the arch phase; the
+    results move by round-off, within the tests' 1e-5)."""
+    zero, half_dt, relax, tol, inf, inv_dt = consts[0], consts[1], consts[3], consts[4], consts[5], consts[6]
     n_col, n_p = partner.shape
     n_wall = w_gap.shape[0]
     # the listed slots, colour by colour: pairs once (at their lower end), those of the
@@ -106,8 +118,6 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
     swept = 0
     for i in range(n_p):
         swept += touched[i]
-    qv = np.zeros(mv, vel.dtype)
-    qn = np.zeros(mn, vel.dtype)
     qw = np.zeros(mw, vel.dtype)
     # A candidate of the overlap correction alone whose two particles still have their
     # start velocities and no split velocity has a fixed predicted gap; if that is open,
@@ -133,6 +143,32 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                 order[n_end[c] + n_live[c]] = s
                 n_live[c] += 1
 
+    # each listed pair's data in one row (the sweeps read them in order, not scattered
+    # over (colours, particles) arrays): the velocity solve's and the correction's alone
+    fv = np.empty((mv, _NV), vel.dtype)
+    iv = np.empty((mv, 2), np.int32)
+    for c in range(n_col):
+        for s in range(v_end[c], v_end[c + 1]):
+            i = lv[s]
+            p = partner[c, i]
+            iv[s, 0], iv[s, 1] = i, p
+            r = fv[s]
+            r[_NX], r[_NY], r[_IMN], r[_IMT] = n[c, i, 0], n[c, i, 1], inv_mn[c, i], inv_mt[c, i]
+            r[_TN], r[_TT], r[_GAP], r[_UN0] = tn[c, i], tt[c, i], gap[c, i], un0[c, i]
+            r[_TOI] = (half_dt - tau[c, i]) if impact[c, i] != 0 else zero
+            r[_RI], r[_RP], r[_MI], r[_MP] = radius[i], radius[p], inv_m[i], inv_m[p]
+            r[_II], r[_IP], r[_PN], r[_PT], r[_Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
+            r[_MN], r[_MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
+    fo = np.empty((mn, 6), vel.dtype)
+    io = np.empty((mn, 2), np.int32)
+    for c in range(n_col):
+        for s in range(n_end[c], n_end[c + 1]):
+            i = ln[s]
+            p = partner[c, i]
+            io[s, 0], io[s, 1] = i, p
+            r = fo[s]
+            r[0], r[1], r[2], r[3], r[4], r[5] = n[c, i, 0], n[c, i, 1], gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
+
     res = inf
     k = 0
     while k < sweeps and (tol <= zero or res >= tol):
@@ -156,7 +192,7 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             dpn = pn_new - p_n
             toi = (half_dt - w_tau[j, i]) if w_impact[j, i] != 0 else zero
             gap_end = (w_gap[j, i] + half_dt * (w_un0[j, i] + un + imn * dpn)) + toi * imn * pn_new
-            split = -(max(gap_end, zero) + relax * min(gap_end, zero)) / dt
+            split = -(max(gap_end, zero) + relax * min(gap_end, zero)) * inv_dt
             q_old = qw[s]
             q_new = max(q_old + (split - (vs[i, 0] * nx + vs[i, 1] * ny)) / imn, zero)
             qw[s] = q_new
@@ -179,76 +215,72 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             res = max(res, r)
         for c in range(n_col):
             for s in range(v_end[c], v_end[c + 1]):
-                i = lv[s]
-                p = partner[c, i]
-                nx, ny = n[c, i, 0], n[c, i, 1]
+                i, p = iv[s, 0], iv[s, 1]
+                r = fv[s]
+                nx, ny, imn = r[_NX], r[_NY], r[_IMN]
                 dvx, dvy = vel[i, 0] - vel[p, 0], vel[i, 1] - vel[p, 1]
                 un = dvx * nx + dvy * ny
-                p_n, p_t = pn[c, i], pt[c, i]
-                imn = inv_mn[c, i]
-                pn_new = max(p_n + (tn[c, i] - un) / imn, zero)
+                p_n, p_t = r[_PN], r[_PT]
+                pn_new = max(p_n + (r[_TN] - un) * r[_MN], zero)
                 pt_new = p_t
                 if friction:
-                    ut = (dvx * -ny + dvy * nx) - (radius[i] * omg[i] + radius[p] * omg[p])
+                    ut = (dvx * -ny + dvy * nx) - (r[_RI] * omg[i] + r[_RP] * omg[p])
                     bound = mu * pn_new
-                    pt_new = min(max(p_t + (tt[c, i] - ut) / inv_mt[c, i], -bound), bound)
+                    pt_new = min(max(p_t + (r[_TT] - ut) * r[_MT], -bound), bound)
                 dpn = pn_new - p_n
-                toi = (half_dt - tau[c, i]) if impact[c, i] != 0 else zero
-                gap_end = (gap[c, i] + half_dt * (un0[c, i] + un + imn * dpn)) + toi * imn * pn_new
-                split = -(max(gap_end, zero) + relax * min(gap_end, zero)) / dt
-                q_old = qv[s]
-                q_new = max(q_old + (split - ((vs[i, 0] - vs[p, 0]) * nx + (vs[i, 1] - vs[p, 1]) * ny)) / imn,
+                gap_end = (r[_GAP] + half_dt * (r[_UN0] + un + imn * dpn)) + r[_TOI] * imn * pn_new
+                split = -(max(gap_end, zero) + relax * min(gap_end, zero)) * inv_dt
+                q_old = r[_Q]
+                q_new = max(q_old + (split - ((vs[i, 0] - vs[p, 0]) * nx + (vs[i, 1] - vs[p, 1]) * ny)) * r[_MN],
                             zero)
-                qv[s] = q_new
+                r[_Q] = q_new
                 dq = q_new - q_old
-                dqi, dqp = dq * inv_m[i], dq * inv_m[p]
+                dqi, dqp = dq * r[_MI], dq * r[_MP]
                 vs[i, 0] = vs[i, 0] + dqi * nx
                 vs[i, 1] = vs[i, 1] + dqi * ny
                 vs[p, 0] = vs[p, 0] + dqp * -nx
                 vs[p, 1] = vs[p, 1] + dqp * -ny
-                r = abs(dpn) * imn
+                rs = abs(dpn) * imn
                 ix, iy = dpn * nx, dpn * ny
                 if friction:
                     dpt = pt_new - p_t
-                    r = max(r, abs(dpt) * inv_mt[c, i])
+                    rs = max(rs, abs(dpt) * r[_IMT])
                     ix, iy = ix + dpt * -ny, iy + dpt * nx
-                    omg[i] = omg[i] - radius[i] * dpt * inv_i[i]
-                    omg[p] = omg[p] - radius[p] * dpt * inv_i[p]
-                    pt[c, i] = pt_new
-                    pt[c, p] = pt_new
+                    omg[i] = omg[i] - r[_RI] * dpt * r[_II]
+                    omg[p] = omg[p] - r[_RP] * dpt * r[_IP]
+                    r[_PT] = pt_new
                 # the partner's slot has the opposite normal and tangent: the opposite impulse
-                vel[i, 0] = vel[i, 0] + inv_m[i] * ix
-                vel[i, 1] = vel[i, 1] + inv_m[i] * iy
-                vel[p, 0] = vel[p, 0] + inv_m[p] * -ix
-                vel[p, 1] = vel[p, 1] + inv_m[p] * -iy
+                vel[i, 0] = vel[i, 0] + r[_MI] * ix
+                vel[i, 1] = vel[i, 1] + r[_MI] * iy
+                vel[p, 0] = vel[p, 0] + r[_MP] * -ix
+                vel[p, 1] = vel[p, 1] + r[_MP] * -iy
                 if ix != zero or iy != zero or dq != zero:
                     if moved[i] == 0:
                         wake(i, moved, live, order, n_live, n_end, slot_of)
                     if moved[p] == 0:
                         wake(p, moved, live, order, n_live, n_end, slot_of)
-                pn[c, i] = pn_new
-                pn[c, p] = pn_new
-                res = max(res, r)
+                r[_PN] = pn_new
+                res = max(res, rs)
             # candidates of the overlap correction alone: no impulse of the velocity
             # solve (dpn = 0, no impact), so gap_end reduces to the start gap moved by
             # the mean normal velocity, exactly as in ``_solver._pass``
             for h in range(n_end[c], n_end[c] + n_live[c]):    # n_live[c] may grow meanwhile
                 s = order[h]
-                i = ln[s]
-                p = partner[c, i]
-                nx, ny = n[c, i, 0], n[c, i, 1]
+                i, p = io[s, 0], io[s, 1]
+                r = fo[s]
+                nx, ny = r[0], r[1]
                 un = (vel[i, 0] - vel[p, 0]) * nx + (vel[i, 1] - vel[p, 1]) * ny
-                gap_end = gap[c, i] + half_dt * (un0[c, i] + un)
-                split = -(max(gap_end, zero) + relax * min(gap_end, zero)) / dt
-                q_old = qn[s]
-                q_new = max(q_old + (split - ((vs[i, 0] - vs[p, 0]) * nx + (vs[i, 1] - vs[p, 1]) * ny))
-                            / inv_mn[c, i], zero)
+                gap_end = r[2] + half_dt * (r[3] + un)
+                split = -(max(gap_end, zero) + relax * min(gap_end, zero)) * inv_dt
+                q_old = r[5]
+                q_new = max(q_old + (split - ((vs[i, 0] - vs[p, 0]) * nx + (vs[i, 1] - vs[p, 1]) * ny)) * r[4],
+                            zero)
                 if q_new != q_old:
                     if moved[i] == 0:
                         wake(i, moved, live, order, n_live, n_end, slot_of)
                     if moved[p] == 0:
                         wake(p, moved, live, order, n_live, n_end, slot_of)
-                    qn[s] = q_new
+                    r[5] = q_new
                     dq = q_new - q_old
                     dqi, dqp = dq * inv_m[i], dq * inv_m[p]
                     vs[i, 0] = vs[i, 0] + dqi * nx
@@ -256,6 +288,12 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                     vs[p, 0] = vs[p, 0] + dqp * -nx
                     vs[p, 1] = vs[p, 1] + dqp * -ny
         k += 1
+    for c in range(n_col):
+        for s in range(v_end[c], v_end[c + 1]):
+            i, p = iv[s, 0], iv[s, 1]
+            pn[c, i] = pn[c, p] = fv[s, _PN]
+            if friction:
+                pt[c, i] = pt[c, p] = fv[s, _PT]
     out_res[0] = res
     out_k[0] = k
     out_swept[0] = swept
@@ -300,7 +338,7 @@ def _run(args, rets, like):
               uw[0], uw[1], _member(args, 21, b, 2 * cw, like).reshape(pw3), fw[0], fw[1], fw[2], fw[3], fw[4],
               uw[2], fw[5], fw[6],
               _member(args, 30, b, n_p, like), _member(args, 31, b, n_p, like), _member(args, 32, b, 1, like)[0],
-              _member(args, 33, b, 1, like)[0], _member(args, 34, b, 6, like), ints[0], ints[1] != 0,
+              _member(args, 33, b, 1, like)[0], _member(args, 34, b, 7, like), ints[0], ints[1] != 0,
               _member(rets, 7, b, 1, like), _member(rets, 8, b, 1, _I32), _member(rets, 9, b, 1, _I32))
 
 

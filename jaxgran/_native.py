@@ -101,7 +101,7 @@ def _solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, f
         w_pn, w_pt = wall_pn, wall_pt
     c = pairs
     u8 = lambda a: a.astype(jnp.uint8)
-    consts = jnp.array([0.0, 0.5 * dt, dt, relax, tol, np.inf], dtype)
+    consts = jnp.array([0.0, 0.5 * dt, dt, relax, tol, np.inf, 1 / dt], dtype)
     ints = jnp.array([sweeps, int(friction)], jnp.int32)
     scalar = lambda a: jnp.asarray(a, dtype).reshape(())
     args = (vel, omg, pn, pt, w_pn, w_pt, c.partner.astype(jnp.int32), u8(c.valid), u8(c.near), c.n, c.gap,
