@@ -1,4 +1,5 @@
-"""The Gauss-Seidel solve restricted to the particles that take part in the step.
+"""The Gauss-Seidel solve restricted to the particles that take part in the step (the
+``"xla"`` kernel's; the ``"numba"`` kernel, ``_native``, lists the contacts itself).
 
 A dense sweep visits every slot, colours x particles, although in a flowing pile only
 some particles have a contact that can take an impulse in the step (on the paper's fall

@@ -221,7 +221,8 @@ class Solution(NamedTuple):
     impulses: tuple      # (pn, pt, wall_pn, wall_pt): pair (C, N) and wall (W, N) slot impulses, N s
     residual: jax.Array  # largest velocity correction of the last sweep, m/s
     sweeps: jax.Array    # sweeps done (int32)
-    swept: jax.Array     # particles the sweeps ran over (int32): N, or less in a small system (``_active``)
+    swept: jax.Array     # particles the sweeps ran over (int32): N, or less in a small system (``_active``),
+                         # or the particles with a listed contact (the "numba" kernel, ``_native``)
 
 
 def split_target(gap_end, relax, dt):
