@@ -250,6 +250,10 @@ def settled(args):
             ratio = ln.split("JAX/numba =")[1].split()[0]
             row(f"{case}: JAX sweep / sequential numba GS (contact updates per second)", ratio,
                 "bench_step.py; goal of issue 2: >= 0.5")
+        if "kernel/numba" in ln:
+            ratio = ln.split("kernel/numba =")[1].split()[0]
+            row(f"{case}: Solver(kernel='numba') sweep / sequential numba GS", ratio,
+                "bench_step.py: the library's loop, through XLA's FFI, against the benchmark's own")
     if out.returncode:
         print(out.stderr[-2000:])
 

@@ -27,7 +27,7 @@ import numba
 import numpy as np
 
 import jaxgran as jg  # noqa: E402 (after the path set-up above)
-from jaxgran import _solver
+from jaxgran import _native, _solver
 from jaxgran._step import advance as _step, prepare_contacts, start_velocities
 
 from harness import best_times, compiled, setup
@@ -131,6 +131,12 @@ def bench(label, n, v_rms, delta, quick):
     gs_args = (v0, w0, pairs, walls, warm, params, scene.mass, scene.radius)
     (gs1, c1, _), (gs20, c20, _) = compiled(gs(1), *gs_args), compiled(gs(20), *gs_args)
 
+    # --- the library's compiled loop (Solver(kernel="numba")): the same sweeps, called by XLA
+    def gsk(sweeps):
+        return functools.partial(_native.gauss_seidel, q=scene.q, sweeps=sweeps, tol=0.0, friction=True,
+                                 relax=solver.overlap_relax, dt=solver.dt)
+    (k1, _, _), (k20, _, _) = compiled(gsk(1), *gs_args), compiled(gsk(20), *gs_args)
+
     # --- numba: sequential GS over the same contacts, same order, same targets
     cl, slots = contact_list(pairs, walls, warm, params)
     dtype = np.asarray(v0).dtype
@@ -141,9 +147,9 @@ def bench(label, n, v_rms, delta, quick):
     run_numba(cl, v0n, w0n, inv_m, inv_i, 1)               # numba compile
 
     nb = (cl, v0n, w0n, inv_m, inv_i)
-    t1, t20, t_step, n1, n20 = best_times([(gs1, gs_args), (gs20, gs_args), (step_exe, (scene, params, state)),
-                                           (run_numba, nb + (1,)), (run_numba, nb + (20,))],
-                                          rounds=3 if quick else 7, repeats=3)
+    t1, t20, t_step, n1, n20, tk1, tk20 = best_times(
+        [(gs1, gs_args), (gs20, gs_args), (step_exe, (scene, params, state)), (run_numba, nb + (1,)),
+         (run_numba, nb + (20,)), (k1, gs_args), (k20, gs_args)], rounds=3 if quick else 7, repeats=3)
     t_sweep, n_sweep = (t20 - t1) / 19, (n20 - n1) / 19
     print(f"\nJAX  compile: gauss_seidel {c1:.2f} s (1 sweep) / {c20:.2f} s (20), step {c_step:.2f} s")
     print(f"JAX  gauss_seidel: 1 sweep {1e3 * t1:.3f} ms, 20 sweeps {1e3 * t20:.3f} ms "
@@ -156,6 +162,10 @@ def bench(label, n, v_rms, delta, quick):
     print(f"\ncontact updates per second: JAX {r_jax:.3e}, numba {r_nb:.3e}, JAX/numba = {r_jax / r_nb:.3f} "
           f"(goal >= 0.5: {'met' if r_jax >= 0.5 * r_nb else 'NOT met'})")
     print(f"  (whole step: {nc * solver.sweeps / t_step:.3e} contact updates per second)")
+    k_sweep = (tk20 - tk1) / 19
+    print(f"Solver(kernel='numba'): 1 sweep {1e6 * tk1:.1f} us (listing included), 20 sweeps {1e6 * tk20:.1f} us "
+          f"-> {1e6 * k_sweep:.2f} us/sweep; contact updates per second {nc / k_sweep:.3e}, "
+          f"kernel/numba = {n_sweep / k_sweep:.3f}")
 
     # --- same solution?
     for s in (1, 200):
