@@ -9,8 +9,8 @@ colour in the order of the vectorised passes.  Within a colour the slots form a 
 so visiting its pairs one after another is the same update as the vectorised pass, which
 moves every particle at once: the two solvers agree to round-off (the tests compare them).
 A sweep thus costs the listed contacts, not the colours x particles slots of the dense
-layout (about 10 ns per listed contact, against a floor of 5-8 us per vectorised pass,
-``docs/performance.md``).
+layout (docs/performance.md, session 13: 20 sweeps of a step of the paper's fall in 0.5 ms,
+against 3.3 ms for the dense vectorised passes).
 
 Transformations: under ``jax.vmap`` the kernel loops over the members (``broadcast_all``,
 one call for the batch); any derivative (``jvp``, ``grad``) is taken through the
@@ -33,24 +33,19 @@ import numpy as np
 from ._law import inv_mass
 from ._solver import Solution, gauss_seidel as _xla_gauss_seidel
 
-__all__ = ["gauss_seidel", "kernel_for", "available"]
-
-
-def available() -> bool:
-    """Whether numba can be imported (it is a dependency; the ED engine needs it too)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:   # pragma: no cover - numba is a declared dependency
-        return False
-    return True
+__all__ = ["gauss_seidel", "kernel_for"]
 
 
 def kernel_for(solver) -> str:
     """The kernel a run with ``solver`` uses: ``Solver.kernel``, or for ``None`` the
     numba loop on a CPU backend without ``accelerate``, else the vectorised passes."""
+    backend = jax.default_backend()
+    if solver.kernel == "numba" and backend != "cpu":
+        raise ValueError(f"Solver.kernel='numba' runs on CPU only, and JAX's default backend is {backend!r}: "
+                         "use kernel='xla' or None")
     if solver.kernel is not None:
         return solver.kernel
-    if solver.accelerate or jax.default_backend() != "cpu" or not available():
+    if solver.accelerate or backend != "cpu":
         return "xla"
     return "numba"
 

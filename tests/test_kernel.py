@@ -155,6 +155,13 @@ def test_numba_kernel_default_on_cpu_and_not_with_accelerate():
     assert _native.kernel_for(jg.Solver(kernel="xla")) == "xla"
 
 
+def test_numba_kernel_off_cpu_is_an_error_naming_the_backend(monkeypatch):
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    with pytest.raises(ValueError, match="'gpu'"):
+        _native.kernel_for(jg.Solver(kernel="numba"))
+    assert _native.kernel_for(jg.Solver()) == "xla"
+
+
 def test_an_unknown_kernel_is_an_error_naming_it():
     with pytest.raises(ValueError, match="'fortran'"):
         jg.Solver(kernel="fortran")
