@@ -302,14 +302,16 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
 
 @njit(cache=True)
 def _run(args, rets, like):
-    """Every member of the batch (the leading axis under ``vmap``'s ``broadcast_all``)."""
+    """Every member of the batch: the leading axes under ``vmap``'s ``broadcast_all`` (one
+    per nested ``vmap``), ahead of the (N, 2) velocities."""
     d_vel = _buffer(args, 0)[1]
-    batched = d_vel.size == 3
-    nb = d_vel[0] if batched else 1
-    n_p = d_vel[1] if batched else d_vel[0]
+    nb = 1
+    for a in range(d_vel.size - 2):
+        nb *= d_vel[a]
+    n_p = d_vel[d_vel.size - 2]
     d_pn, d_wpn = _buffer(args, 2)[1], _buffer(args, 4)[1]
-    n_col = d_pn[1] if batched else d_pn[0]
-    n_wall = d_wpn[1] if batched else d_wpn[0]
+    n_col = d_pn[d_pn.size - 2]
+    n_wall = d_wpn[d_wpn.size - 2]
     cn, cw = n_col * n_p, n_wall * n_p
     pc, pw, pv, pw3, pc3 = (n_col, n_p), (n_wall, n_p), (n_p, 2), (n_wall, n_p, 2), (n_col, n_p, 2)
     for b in range(nb):

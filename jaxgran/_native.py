@@ -55,9 +55,10 @@ _HANDLERS: dict = {}
 
 
 def _target(dtype) -> str:
-    """The FFI target for arrays of ``dtype``, registered on first use: numba compiles the
-    loop for that precision (about 15 s) or loads it from its cache, only for runs that
-    use it."""
+    """The FFI target for arrays of ``dtype``, registered on first use (at trace time, so
+    before any program that calls it is compiled or loaded from JAX's cache): numba
+    compiles the loop for that precision (about 20 s) or loads it from its cache (0.6 s),
+    only for runs that use it."""
     name = jnp.dtype(dtype).name
     with _LOCK:
         if name not in _HANDLERS:
@@ -69,8 +70,6 @@ def _target(dtype) -> str:
     return f"jaxgran_gauss_seidel_{name}"
 
 
-# ----------------------------------------------------------------------------- JAX side
-
 def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
     """``_solver.gauss_seidel`` (without ``accelerate``) by the compiled loop; same
     arguments and ``Solution`` (``swept``: the particles with a listed contact)."""
@@ -80,6 +79,7 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(9, 10, 11, 12, 13))
 def _solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
+    # the FFI call's operands and results, in the order ``_loop._run`` reads them
     dtype = vel.dtype
     n_p = vel.shape[0]
     inv_m = inv_mass(mass)

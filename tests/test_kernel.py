@@ -109,6 +109,19 @@ def test_numba_kernel_under_vmap_gives_each_members_own_result():
             np.testing.assert_array_equal(np.asarray(y)[k], np.asarray(x))
 
 
+def test_numba_kernel_under_nested_vmap_gives_each_members_own_result():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA)
+    mus, mu_walls = jnp.array([0.0, 1.0], jnp.float32), jnp.array([0.1, 0.5, 2.0], jnp.float32)
+    one = lambda mu, mu_wall: solved(args, params.replace(mu=mu, mu_wall=mu_wall), scene.mass, scene.radius,
+                                     scene.q, kernel="numba").vel
+    batch = jax.vmap(lambda mu: jax.vmap(lambda mw: one(mu, mw))(mu_walls))(mus)
+    assert batch.shape == (2, 3) + args[0].shape
+    for a, mu in enumerate(mus):
+        for b, mw in enumerate(mu_walls):
+            np.testing.assert_array_equal(np.asarray(batch[a, b]), np.asarray(one(mu, mw)))
+
+
 def test_gradient_through_the_numba_kernel_is_the_vectorised_ones():
     scene, params, state = released_pile()
     args = prepared(scene, params, state, XLA)
