@@ -61,14 +61,17 @@ def timed(f, *a, repeat=1, **kw):
 
 def work_by_chunk(scene, params, state, solver, t_end, chunks=10):
     """Print the work beside the cost, chunk by chunk: the contacts carrying an impulse at
-    the chunk's end, the particles the sweeps ran over per step (the small system's
-    capacity, or N when solved dense) and the wall time per step; returns the capacity."""
+    the chunk's end, the particles the sweeps ran over per step (the xla kernel's small
+    system, or N when solved dense; the numba kernel's particles with a listed candidate)
+    and the wall time per step; returns the capacity (N for the numba kernel)."""
     n = int(round(t_end / solver.dt)) // chunks
-    k = _active.capacity(solver.compact, scene.n, solver.sweeps)      # the small system's size
+    # the xla kernel's small system has a capacity; the numba loop lists every candidate
+    k = _active.capacity(solver.compact, scene.n, solver.sweeps) if jaxgran_kernel(solver) == "xla" else scene.n
     run = jax.jit(lambda s: jg.rollout(scene, params, s, solver, n))
     st = jg.init_contacts(scene, state, solver)
     jax.block_until_ready(run(st))                                   # compile
-    print(f"  work by chunk of {n} steps (capacity {k} of {scene.n} particles):")
+    print(f"  work by chunk of {n} steps ({jaxgran_kernel(solver)} kernel, capacity {k} of {scene.n} particles; "
+          f"swept: particles in the solve, with the numba kernel those with a listed candidate):")
     print(f"  {'t end (ms)':>10} {'contacts':>9} {'swept/step':>11} {'ms/step':>8}")
     for c in range(chunks):
         t0 = time.perf_counter()
