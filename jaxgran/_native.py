@@ -87,22 +87,22 @@ def _solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, f
     pn, pt, wall_pn, wall_pt = warm
     if walls is None:
         none = jnp.zeros((0, n_p), dtype)
-        w = dict(valid=none.astype(jnp.uint8), near=none.astype(jnp.uint8), n=jnp.zeros((0, n_p, 2), dtype),
-                 gap=none, inv_mn=none, inv_mt=none, target_n=none, target_t=none, impact=none.astype(jnp.uint8),
-                 tau=none, un0=none)
+        flags = jnp.zeros((0, n_p), jnp.bool_)
+        w = dict(valid=flags, near=flags, n=jnp.zeros((0, n_p, 2), dtype), gap=none, inv_mn=none, inv_mt=none,
+                 target_n=none, target_t=none, impact=flags, tau=none, un0=none)
         w_pn, w_pt = none, none
     else:
         w = walls._asdict()
         w_pn, w_pt = wall_pn, wall_pt
     c = pairs
-    u8 = lambda a: a.astype(jnp.uint8)
+    flag = lambda a: a if a.dtype == jnp.bool_ else a.astype(jnp.bool_)   # PRED: one byte, read as uint8
     consts = jnp.array([0.0, 0.5 * dt, dt, relax, tol, np.inf, 1 / dt], dtype)
     ints = jnp.array([sweeps, int(friction)], jnp.int32)
     scalar = lambda a: jnp.asarray(a, dtype).reshape(())
-    args = (vel, omg, pn, pt, w_pn, w_pt, c.partner.astype(jnp.int32), u8(c.valid), u8(c.near), c.n, c.gap,
-            radius.astype(dtype), c.inv_mn, c.inv_mt, c.target_n, c.target_t, u8(c.impact), c.tau, c.un0,
-            u8(w["valid"]), u8(w["near"]), w["n"], w["gap"], w["inv_mn"], w["inv_mt"], w["target_n"],
-            w["target_t"], u8(w["impact"]), w["tau"], w["un0"],
+    args = (vel, omg, pn, pt, w_pn, w_pt, c.partner.astype(jnp.int32), flag(c.valid), flag(c.near), c.n, c.gap,
+            radius.astype(dtype), c.inv_mn, c.inv_mt, c.target_n, c.target_t, flag(c.impact), c.tau, c.un0,
+            flag(w["valid"]), flag(w["near"]), w["n"], w["gap"], w["inv_mn"], w["inv_mt"], w["target_n"],
+            w["target_t"], flag(w["impact"]), w["tau"], w["un0"],
             inv_m.astype(dtype), inv_i.astype(dtype), scalar(params.mu), scalar(params.mu_wall), consts, ints)
     shape = lambda a, dt_=dtype: jax.ShapeDtypeStruct(a.shape, dt_)
     out = (shape(vel), shape(omg), shape(vel), shape(pn), shape(pt), shape(w_pn), shape(w_pt),
