@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
 import jaxgran.ed  # noqa: E402
-from jaxgran import _active  # noqa: E402
+from jaxgran import _active, _native  # noqa: E402
 from jaxgran.scenes import falling_pile  # noqa: E402
 
 from harness import setup  # noqa: E402
@@ -87,7 +87,6 @@ def work_by_chunk(scene, params, state, solver, t_end, chunks=10):
 
 
 def jaxgran_kernel(solver):
-    from jaxgran import _native
     return _native.kernel_for(solver)
 
 

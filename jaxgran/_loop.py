@@ -96,6 +96,7 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                     mn += 1
         v_end[c + 1] = mv
         n_end[c + 1] = mn
+    touched = np.zeros(n_p, np.uint8)          # particles with a listed slot (``swept``)
     wj = np.empty(n_wall * n_p, np.int32)
     wi = np.empty(n_wall * n_p, np.int32)
     mw = 0
@@ -104,44 +105,9 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             if w_near[j, i] != 0:
                 wj[mw] = j
                 wi[mw] = i
+                touched[i] = 1
                 mw += 1
-    touched = np.zeros(n_p, np.uint8)
-    for c in range(n_col):
-        for s in range(v_end[c], v_end[c + 1]):
-            touched[lv[s]] = 1
-            touched[partner[c, lv[s]]] = 1
-        for s in range(n_end[c], n_end[c + 1]):
-            touched[ln[s]] = 1
-            touched[partner[c, ln[s]]] = 1
-    for s in range(mw):
-        touched[wi[s]] = 1
-    swept = 0
-    for i in range(n_p):
-        swept += touched[i]
     qw = np.zeros(mw, vel.dtype)
-    # A candidate of the overlap correction alone whose two particles still have their
-    # start velocities and no split velocity has a fixed predicted gap; if that is open,
-    # its pass changes nothing (split <= 0, q stays 0), so it waits, off its colour's
-    # list of live slots, until an impulse reaches one of its particles ("moved") --
-    # exactly what the full pass would compute.  ``slot_of[c, i]``: particle i's
-    # candidate of this kind in colour c (-1: none).
-    moved = np.zeros(n_p, np.uint8)
-    live = np.zeros(mn, np.uint8)
-    n_live = np.zeros(n_col, np.int32)
-    order = np.empty(mn, np.int32)
-    slot_of = np.full((n_col, n_p), -1, np.int32)
-    for c in range(n_col):
-        for s in range(n_end[c], n_end[c + 1]):
-            i = ln[s]
-            p = partner[c, i]
-            slot_of[c, i] = s
-            slot_of[c, p] = s
-            nx, ny = n[c, i, 0], n[c, i, 1]
-            un = (vel[i, 0] - vel[p, 0]) * nx + (vel[i, 1] - vel[p, 1]) * ny
-            if gap[c, i] + half_dt * (un0[c, i] + un) < zero:
-                live[s] = 1
-                order[n_end[c] + n_live[c]] = s
-                n_live[c] += 1
 
     # each listed pair's data in one row (the sweeps read them in order, not scattered
     # over (colours, particles) arrays): the velocity solve's and the correction's alone
@@ -152,6 +118,7 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             i = lv[s]
             p = partner[c, i]
             iv[s, 0], iv[s, 1] = i, p
+            touched[i] = touched[p] = 1
             r = fv[s]
             r[_NX], r[_NY], r[_IMN], r[_IMT] = n[c, i, 0], n[c, i, 1], inv_mn[c, i], inv_mt[c, i]
             r[_TN], r[_TT], r[_GAP], r[_UN0] = tn[c, i], tt[c, i], gap[c, i], un0[c, i]
@@ -159,15 +126,37 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             r[_RI], r[_RP], r[_MI], r[_MP] = radius[i], radius[p], inv_m[i], inv_m[p]
             r[_II], r[_IP], r[_PN], r[_PT], r[_Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
             r[_MN], r[_MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
+    # A candidate of the overlap correction alone whose two particles still have their
+    # start velocities and no split velocity has a fixed predicted gap; if that is open,
+    # its pass changes nothing (split <= 0, q stays 0), so it waits, off its colour's
+    # list of live slots, until an impulse reaches one of its particles ("moved") --
+    # exactly what the full pass would compute.  ``slot_of[c, i]``: particle i's
+    # candidate of this kind in colour c (-1: none).
     fo = np.empty((mn, 6), vel.dtype)
     io = np.empty((mn, 2), np.int32)
+    moved = np.zeros(n_p, np.uint8)
+    live = np.zeros(mn, np.uint8)
+    n_live = np.zeros(n_col, np.int32)
+    order = np.empty(mn, np.int32)
+    slot_of = np.full((n_col, n_p), -1, np.int32)
     for c in range(n_col):
         for s in range(n_end[c], n_end[c + 1]):
             i = ln[s]
             p = partner[c, i]
             io[s, 0], io[s, 1] = i, p
+            touched[i] = touched[p] = 1
+            slot_of[c, i] = slot_of[c, p] = s
+            nx, ny = n[c, i, 0], n[c, i, 1]
             r = fo[s]
-            r[0], r[1], r[2], r[3], r[4], r[5] = n[c, i, 0], n[c, i, 1], gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
+            r[0], r[1], r[2], r[3], r[4], r[5] = nx, ny, gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
+            un = (vel[i, 0] - vel[p, 0]) * nx + (vel[i, 1] - vel[p, 1]) * ny
+            if gap[c, i] + half_dt * (un0[c, i] + un) < zero:
+                live[s] = 1
+                order[n_end[c] + n_live[c]] = s
+                n_live[c] += 1
+    swept = 0
+    for i in range(n_p):
+        swept += touched[i]
 
     res = inf
     k = 0

@@ -144,11 +144,11 @@ def solve_impulses(scene: Scene, params: Params, state: State, solver: Solver, f
     if _native.kernel_for(solver) == "numba":
         sol = _native.gauss_seidel(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius,
                                    scene.q, solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt)
-        return sol if friction else sol._replace(omega=state.omega)
-    sol = _active.solve(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
-                        solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt, solver.accelerate,
-                        _active.capacity(solver.compact, state.x.shape[0], solver.sweeps),
-                        _active.screen_margin(scene.gravity, scene.radius))
+    else:
+        sol = _active.solve(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
+                            solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt, solver.accelerate,
+                            _active.capacity(solver.compact, state.x.shape[0], solver.sweeps),
+                            _active.screen_margin(scene.gravity, scene.radius))
     return sol if friction else sol._replace(omega=state.omega)
 
 
