@@ -446,7 +446,10 @@ def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
     keep = jnp.broadcast_to(jnp.arange(n_colors, dtype=jnp.int32)[:, None], (n_colors, n))
 
     def body(carry):
-        partner, bits = _structure(xs, *args)
+        # the barrier ties the build to the loop: XLA would otherwise hoist it (its input,
+        # xs, is loop-invariant) and, under vmap, run it every step whatever the predicate
+        xb, _ = jax.lax.optimization_barrier((xs, carry[1]))
+        partner, bits = _structure(xb, *args)
         return False, partner, bits | cache.overflow, xs, _warm_source(cache.partner, partner), True
 
     _, partner, bits, x_ref, src, rebuilt = jax.lax.while_loop(

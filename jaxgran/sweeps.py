@@ -312,12 +312,12 @@ class SweepResult:
                                              "mesh"))
 def _sweep_chunk(scene, params, state, solver, n_steps, every, record, observe, batching, mesh=None):
     """One chunk of the whole batch: ``rollout`` over the (params, state) members,
-    vmapped (``batching="vmap"``; the partitioner splits the batch over ``mesh``) or
-    one member after another (``"map"``; over a ``mesh``, each device maps its own
-    members, ``jax.shard_map``)."""
+    vmapped (``batching="vmap"``) or one member after another (``"map"``); over a
+    ``mesh``, each device runs its own members (``jax.shard_map``: the CPU kernel is
+    an FFI call, which the partitioner would not split)."""
     run = functools.partial(_members, solver=solver, n_steps=n_steps, every=every, record=record,
                             observe=observe, batching=batching)
-    if batching == "map" and mesh is not None:
+    if mesh is not None:
         batch, whole = jax.sharding.PartitionSpec("batch"), jax.sharding.PartitionSpec()
         # no collective: every device runs its members alone, so no replication check
         run = jax.shard_map(run, mesh=mesh, in_specs=(whole, batch, batch), out_specs=batch, check_vma=False)
@@ -448,7 +448,7 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
         batching = "map" if (devices or jax.devices())[0].platform == "cpu" else "vmap"
     if batching not in ("vmap", "map"):
         raise ValueError(f'batching must be "auto", "vmap" or "map", got {batching!r}')
-    mesh = None if sharding is None or batching == "vmap" else sharding.mesh
+    mesh = None if sharding is None else sharding.mesh
     if batching == "vmap":
         solver = dense_if_transformed(solver)
     pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], b_pad - b, axis=0)]) if b_pad > b else a

@@ -186,3 +186,22 @@ def test_a_pile_moving_as_a_block_keeps_its_neighbour_list():
     one = moved.x.at[0].add(jnp.array([0.6 * skin, 0.0]))                    # one sphere alone: relative motion
     _, info = jg.step(scene, jg.Params(eps=0.5), moved.replace(x=one), solver)
     assert bool(info["rebuilt"])
+
+
+def test_a_vmapped_rebuild_check_builds_only_inside_its_loop():
+    # the build's argsort of cells, hoisted out of the while_loop (its input is
+    # loop-invariant), would run for every member at every step of a vmapped run
+    x, r = packing(100)
+    n = len(x)
+    scene = jg.Scene(radius=jnp.array(r), mass=jnp.full(n, M))
+    one = jg.State(jnp.array(x), jnp.zeros((n, 2)), jnp.zeros(n))
+    states = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), one)
+    states = jg.init_contacts(scene, states, jg.Solver(dt=1e-5))
+    check = jax.vmap(lambda s: _contacts.rebuild_if_needed(s.contacts, s.x, scene.radius, 0))
+    hlo = jax.jit(check).lower(states).compile().as_text()
+    entry = hlo[hlo.index("\nENTRY"):]
+    entry = entry[:entry.index("\n}")]
+    assert " while(" in entry and " sort(" not in entry
+    moved = states.replace(x=states.x.at[1, 0].add(jnp.array([0.6 * states.contacts.skin, 0.0])))
+    _, rebuilt = check(moved)
+    np.testing.assert_array_equal(np.asarray(rebuilt), [False, True])
