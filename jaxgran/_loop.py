@@ -11,14 +11,15 @@ import numpy as np
 from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
-__all__ = ["solve", "make_handler", "N_ARGS", "N_RETS"]
+__all__ = ["solve", "operands", "frame_buffers", "make_handler", "N_ARGS", "N_RETS", "N_CONSTS"]
 
-N_ARGS, N_RETS = 36, 10
-"""The FFI call's operands and results, in the order of ``_native._solve``."""
+N_ARGS, N_RETS, N_CONSTS = 38, 10, 9
+"""The FFI call's operands and results, in the order of ``_native.operands``, and the
+constants (0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
 
 
 @intrinsic
-def _pointer(typingctx, addr, like):
+def pointer(typingctx, addr, like):
     """The address ``addr`` (int64) as a pointer to elements of the array ``like``'s dtype."""
     sig = types.CPointer(like.dtype)(types.int64, like)
 
@@ -27,28 +28,28 @@ def _pointer(typingctx, addr, like):
     return sig, codegen
 
 
-_I64, _I32, _U8 = np.empty(0, np.int64), np.empty(0, np.int32), np.empty(0, np.uint8)
+I64, I32, U8 = np.empty(0, np.int64), np.empty(0, np.int32), np.empty(0, np.uint8)
 
 
 @njit(cache=True)
-def _buffer(ptrs, k):
+def buffer(ptrs, k):
     """(data address, dims) of XLA_FFI_Buffer number k of ``ptrs`` (64-bit words: data
     at 3, rank at 4, dims at 5)."""
-    b = carray(_pointer(ptrs[k], _I64), 6)
-    return b[3], carray(_pointer(b[5], _I64), b[4])
+    b = carray(pointer(ptrs[k], I64), 6)
+    return b[3], carray(pointer(b[5], I64), b[4])
 
 
 @njit(cache=True)
-def _member(ptrs, k, b, size, like):
+def member(ptrs, k, b, size, like):
     """Member b of buffer k (``size`` elements per member) as a flat array of ``like``'s dtype."""
-    return carray(_pointer(_buffer(ptrs, k)[0], like), (b + 1) * size)[b * size:(b + 1) * size]
+    return carray(pointer(buffer(ptrs, k)[0], like), (b + 1) * size)[b * size:(b + 1) * size]
 
 
 # columns of a listed pair's row: normal, inverse masses W_n, W_t, targets, start gap and
 # normal velocity, time-of-impact factor, radii, inverse masses and inertias of both ends,
 # then the accumulated impulses and correction
-_NX, _NY, _IMN, _IMT, _TN, _TT, _GAP, _UN0, _TOI, _RI, _RP, _MI, _MP, _II, _IP, _PN, _PT, _Q, _MN, _MT = range(20)
-_NV = 20
+NX, NY, IMN, IMT, TN, TT, GAP, UN0, TOI, RI, RP, MI, MP, II, IP, PN, PT, Q, MN, MT = range(20)
+NV = 20
 
 
 @njit(inline="always")
@@ -63,12 +64,15 @@ def wake(i, moved, live, order, n_live, n_end, slot_of):
             n_live[c] += 1
 
 @njit(cache=True, error_model="numpy")
-def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
-          tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
-          inv_m, inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept):
+def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, r_own, r_other, inv_mn, inv_mt, tn, tt,
+          impact, tau, un0, w_valid, w_near, w_n, w_gap, w_r, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+          inv_m, inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept, record):
     """One member.  ``vel``, ``omg``, ``pn``, ``pt``, ``wpn``, ``wpt`` hold the start
     values and are updated in place; ``vs`` (zeros) receives the split velocity.
-    ``consts`` = (0, dt/2, dt, relax, tol, inf, 1/dt) in the arrays' dtype, so that every
+    ``r_own``, ``r_other``: a pair slot's radii (its particle's, its partner's), ``w_r``
+    a wall slot's, for the spin terms.  With ``record`` every contact update is logged
+    for the reverse sweeps (``_adjoint``), which get the listing and the log returned.
+    ``consts`` (``N_CONSTS``) are in the arrays' dtype, so that every
     operation stays in that precision, in the order of ``_solver._pass``, except that the
     pairs' and the correction's divisions by W_n, W_t and dt are multiplications by
     reciprocals computed once per step (a division is the longest step of a contact
@@ -111,7 +115,7 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
 
     # each listed pair's data in one row (the sweeps read them in order, not scattered
     # over (colours, particles) arrays): the velocity solve's and the correction's alone
-    fv = np.empty((mv, _NV), vel.dtype)
+    fv = np.empty((mv, NV), vel.dtype)
     iv = np.empty((mv, 2), np.int32)
     for c in range(n_col):
         for s in range(v_end[c], v_end[c + 1]):
@@ -120,12 +124,12 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             iv[s, 0], iv[s, 1] = i, p
             touched[i] = touched[p] = 1
             r = fv[s]
-            r[_NX], r[_NY], r[_IMN], r[_IMT] = n[c, i, 0], n[c, i, 1], inv_mn[c, i], inv_mt[c, i]
-            r[_TN], r[_TT], r[_GAP], r[_UN0] = tn[c, i], tt[c, i], gap[c, i], un0[c, i]
-            r[_TOI] = (half_dt - tau[c, i]) if impact[c, i] != 0 else zero
-            r[_RI], r[_RP], r[_MI], r[_MP] = radius[i], radius[p], inv_m[i], inv_m[p]
-            r[_II], r[_IP], r[_PN], r[_PT], r[_Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
-            r[_MN], r[_MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
+            r[NX], r[NY], r[IMN], r[IMT] = n[c, i, 0], n[c, i, 1], inv_mn[c, i], inv_mt[c, i]
+            r[TN], r[TT], r[GAP], r[UN0] = tn[c, i], tt[c, i], gap[c, i], un0[c, i]
+            r[TOI] = (half_dt - tau[c, i]) if impact[c, i] != 0 else zero
+            r[RI], r[RP], r[MI], r[MP] = r_own[c, i], r_other[c, i], inv_m[i], inv_m[p]
+            r[II], r[IP], r[PN], r[PT], r[Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
+            r[MN], r[MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
     # A candidate of the overlap correction alone whose two particles still have their
     # start velocities and no split velocity has a fixed predicted gap; if that is open,
     # its pass changes nothing (split <= 0, q stays 0), so it waits, off its colour's
@@ -157,6 +161,12 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
     swept = 0
     for i in range(n_p):
         swept += touched[i]
+    # the log: per update, what it started from (kind 0 wall, 1 pair, 2 correction
+    # alone; its listed index), so that the reverse sweeps replay the updates backwards
+    n_log = sweeps * (mw + mv + mn) if record else 0
+    log = np.empty((n_log, 9), vel.dtype)
+    log_at = np.empty((n_log, 2), np.int32)
+    e = 0
 
     res = inf
     k = 0
@@ -168,10 +178,16 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             un = vel[i, 0] * nx + vel[i, 1] * ny
             p_n, p_t = wpn[j, i], wpt[j, i]
             imn = w_inv_mn[j, i]
+            if record:
+                g = log[e]
+                g[0], g[1], g[2], g[3], g[4] = vel[i, 0], vel[i, 1], omg[i], vs[i, 0], vs[i, 1]
+                g[5], g[6], g[7] = p_n, p_t, qw[s]
+                log_at[e, 0], log_at[e, 1] = 0, s
+                e += 1
             pn_new = max(p_n + (w_tn[j, i] - un) / imn, zero)
             pt_new = p_t
             if friction:
-                ut = (vel[i, 0] * -ny + vel[i, 1] * nx) - radius[i] * omg[i]
+                ut = (vel[i, 0] * -ny + vel[i, 1] * nx) - w_r[j, i] * omg[i]
                 bound = mu_w * pn_new
                 pt_new = min(max(p_t + (w_tt[j, i] - ut) / w_inv_mt[j, i], -bound), bound)
                 if w_valid[j, i] == 0:
@@ -194,7 +210,7 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                 dpt = pt_new - p_t
                 r = max(r, abs(dpt) * w_inv_mt[j, i])
                 ix, iy = ix + dpt * -ny, iy + dpt * nx
-                omg[i] = omg[i] - radius[i] * dpt * inv_i[i]
+                omg[i] = omg[i] - w_r[j, i] * dpt * inv_i[i]
                 wpt[j, i] = pt_new
             vel[i, 0] = vel[i, 0] + inv_m[i] * ix
             vel[i, 1] = vel[i, 1] + inv_m[i] * iy
@@ -206,25 +222,32 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             for s in range(v_end[c], v_end[c + 1]):
                 i, p = iv[s, 0], iv[s, 1]
                 r = fv[s]
-                nx, ny, imn = r[_NX], r[_NY], r[_IMN]
+                nx, ny, imn = r[NX], r[NY], r[IMN]
                 dvx, dvy = vel[i, 0] - vel[p, 0], vel[i, 1] - vel[p, 1]
                 un = dvx * nx + dvy * ny
-                p_n, p_t = r[_PN], r[_PT]
-                pn_new = max(p_n + (r[_TN] - un) * r[_MN], zero)
+                p_n, p_t = r[PN], r[PT]
+                if record:
+                    g = log[e]
+                    g[0], g[1], g[2], g[3] = dvx, dvy, omg[i], omg[p]
+                    g[4], g[5] = vs[i, 0] - vs[p, 0], vs[i, 1] - vs[p, 1]
+                    g[6], g[7], g[8] = p_n, p_t, r[Q]
+                    log_at[e, 0], log_at[e, 1] = 1, s
+                    e += 1
+                pn_new = max(p_n + (r[TN] - un) * r[MN], zero)
                 pt_new = p_t
                 if friction:
-                    ut = (dvx * -ny + dvy * nx) - (r[_RI] * omg[i] + r[_RP] * omg[p])
+                    ut = (dvx * -ny + dvy * nx) - (r[RI] * omg[i] + r[RP] * omg[p])
                     bound = mu * pn_new
-                    pt_new = min(max(p_t + (r[_TT] - ut) * r[_MT], -bound), bound)
+                    pt_new = min(max(p_t + (r[TT] - ut) * r[MT], -bound), bound)
                 dpn = pn_new - p_n
-                gap_end = (r[_GAP] + half_dt * (r[_UN0] + un + imn * dpn)) + r[_TOI] * imn * pn_new
+                gap_end = (r[GAP] + half_dt * (r[UN0] + un + imn * dpn)) + r[TOI] * imn * pn_new
                 split = -(max(gap_end, zero) + relax * min(gap_end, zero)) * inv_dt
-                q_old = r[_Q]
-                q_new = max(q_old + (split - ((vs[i, 0] - vs[p, 0]) * nx + (vs[i, 1] - vs[p, 1]) * ny)) * r[_MN],
+                q_old = r[Q]
+                q_new = max(q_old + (split - ((vs[i, 0] - vs[p, 0]) * nx + (vs[i, 1] - vs[p, 1]) * ny)) * r[MN],
                             zero)
-                r[_Q] = q_new
+                r[Q] = q_new
                 dq = q_new - q_old
-                dqi, dqp = dq * r[_MI], dq * r[_MP]
+                dqi, dqp = dq * r[MI], dq * r[MP]
                 vs[i, 0] = vs[i, 0] + dqi * nx
                 vs[i, 1] = vs[i, 1] + dqi * ny
                 vs[p, 0] = vs[p, 0] + dqp * -nx
@@ -233,22 +256,22 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                 ix, iy = dpn * nx, dpn * ny
                 if friction:
                     dpt = pt_new - p_t
-                    rs = max(rs, abs(dpt) * r[_IMT])
+                    rs = max(rs, abs(dpt) * r[IMT])
                     ix, iy = ix + dpt * -ny, iy + dpt * nx
-                    omg[i] = omg[i] - r[_RI] * dpt * r[_II]
-                    omg[p] = omg[p] - r[_RP] * dpt * r[_IP]
-                    r[_PT] = pt_new
+                    omg[i] = omg[i] - r[RI] * dpt * r[II]
+                    omg[p] = omg[p] - r[RP] * dpt * r[IP]
+                    r[PT] = pt_new
                 # the partner's slot has the opposite normal and tangent: the opposite impulse
-                vel[i, 0] = vel[i, 0] + r[_MI] * ix
-                vel[i, 1] = vel[i, 1] + r[_MI] * iy
-                vel[p, 0] = vel[p, 0] + r[_MP] * -ix
-                vel[p, 1] = vel[p, 1] + r[_MP] * -iy
+                vel[i, 0] = vel[i, 0] + r[MI] * ix
+                vel[i, 1] = vel[i, 1] + r[MI] * iy
+                vel[p, 0] = vel[p, 0] + r[MP] * -ix
+                vel[p, 1] = vel[p, 1] + r[MP] * -iy
                 if ix != zero or iy != zero or dq != zero:
                     if moved[i] == 0:
                         wake(i, moved, live, order, n_live, n_end, slot_of)
                     if moved[p] == 0:
                         wake(p, moved, live, order, n_live, n_end, slot_of)
-                r[_PN] = pn_new
+                r[PN] = pn_new
                 res = max(res, rs)
             # candidates of the overlap correction alone: no impulse of the velocity
             # solve (dpn = 0, no impact), so gap_end reduces to the start gap moved by
@@ -258,6 +281,12 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                 i, p = io[s, 0], io[s, 1]
                 r = fo[s]
                 nx, ny = r[0], r[1]
+                if record:
+                    g = log[e]
+                    g[0], g[1] = vel[i, 0] - vel[p, 0], vel[i, 1] - vel[p, 1]
+                    g[2], g[3], g[4] = vs[i, 0] - vs[p, 0], vs[i, 1] - vs[p, 1], r[5]
+                    log_at[e, 0], log_at[e, 1] = 2, s
+                    e += 1
                 un = (vel[i, 0] - vel[p, 0]) * nx + (vel[i, 1] - vel[p, 1]) * ny
                 gap_end = r[2] + half_dt * (r[3] + un)
                 split = -(max(gap_end, zero) + relax * min(gap_end, zero)) * inv_dt
@@ -280,96 +309,116 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
     for c in range(n_col):
         for s in range(v_end[c], v_end[c + 1]):
             i, p = iv[s, 0], iv[s, 1]
-            pn[c, i] = pn[c, p] = fv[s, _PN]
+            pn[c, i] = pn[c, p] = fv[s, PN]
             if friction:
-                pt[c, i] = pt[c, p] = fv[s, _PT]
+                pt[c, i] = pt[c, p] = fv[s, PT]
     out_res[0] = res
     out_k[0] = k
     out_swept[0] = swept
+    return fv, iv, fo, io, wj[:mw], wi[:mw], v_end, n_end, log[:e], log_at[:e]
 
+
+
+@njit(cache=True)
+def sizes(args):
+    """(members, N, colours, walls) of the call: the members are the leading axes of the
+    velocities under ``vmap``'s ``broadcast_all`` (one per nested ``vmap``)."""
+    d_vel = buffer(args, 0)[1]
+    nb = 1
+    for a in range(d_vel.size - 2):
+        nb *= d_vel[a]
+    d_pn, d_wpn = buffer(args, 2)[1], buffer(args, 4)[1]
+    return nb, d_vel[d_vel.size - 2], d_pn[d_pn.size - 2], d_wpn[d_wpn.size - 2]
+
+
+@njit(cache=True)
+def operands(args, b, like, n_p, n_col, n_wall):
+    """Member b's operands 6..37 of the call (the slots, inverse masses, mu, constants),
+    shaped as ``solve`` takes them."""
+    cn, cw = n_col * n_p, n_wall * n_p
+    pc, pw, pc3, pw3 = (n_col, n_p), (n_wall, n_p), (n_col, n_p, 2), (n_wall, n_p, 2)
+    f = [member(args, k, b, cn, like).reshape(pc) for k in (10, 11, 12, 13, 14, 15, 16, 18, 19)]
+    fw = [member(args, k, b, cw, like).reshape(pw) for k in (23, 24, 25, 26, 27, 28, 30, 31)]
+    u = [member(args, k, b, cn, U8).reshape(pc) for k in (7, 8, 17)]
+    uw = [member(args, k, b, cw, U8).reshape(pw) for k in (20, 21, 29)]
+    ints = member(args, 37, b, 2, I32)
+    return (member(args, 6, b, cn, I32).reshape(pc), u[0], u[1], member(args, 9, b, 2 * cn, like).reshape(pc3),
+            f[0], f[1], f[2], f[3], f[4], f[5], f[6], u[2], f[7], f[8],
+            uw[0], uw[1], member(args, 22, b, 2 * cw, like).reshape(pw3), fw[0], fw[1], fw[2], fw[3], fw[4], fw[5],
+            uw[2], fw[6], fw[7],
+            member(args, 32, b, n_p, like), member(args, 33, b, n_p, like), member(args, 34, b, 1, like)[0],
+            member(args, 35, b, 1, like)[0], member(args, 36, b, N_CONSTS, like), ints[0], ints[1] != 0)
 
 
 @njit(cache=True)
 def _run(args, rets, like):
-    """Every member of the batch: the leading axes under ``vmap``'s ``broadcast_all`` (one
-    per nested ``vmap``), ahead of the (N, 2) velocities."""
-    d_vel = _buffer(args, 0)[1]
-    nb = 1
-    for a in range(d_vel.size - 2):
-        nb *= d_vel[a]
-    n_p = d_vel[d_vel.size - 2]
-    d_pn, d_wpn = _buffer(args, 2)[1], _buffer(args, 4)[1]
-    n_col = d_pn[d_pn.size - 2]
-    n_wall = d_wpn[d_wpn.size - 2]
+    """Every member of the batch, one after another."""
+    nb, n_p, n_col, n_wall = sizes(args)
     cn, cw = n_col * n_p, n_wall * n_p
-    pc, pw, pv, pw3, pc3 = (n_col, n_p), (n_wall, n_p), (n_p, 2), (n_wall, n_p, 2), (n_col, n_p, 2)
+    pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
     for b in range(nb):
-        vel = _member(rets, 0, b, 2 * n_p, like).reshape(pv)
-        omg = _member(rets, 1, b, n_p, like)
-        vs = _member(rets, 2, b, 2 * n_p, like).reshape(pv)
-        pn = _member(rets, 3, b, cn, like).reshape(pc)
-        pt = _member(rets, 4, b, cn, like).reshape(pc)
-        wpn = _member(rets, 5, b, cw, like).reshape(pw)
-        wpt = _member(rets, 6, b, cw, like).reshape(pw)
-        vel[:] = _member(args, 0, b, 2 * n_p, like).reshape(pv)
-        omg[:] = _member(args, 1, b, n_p, like)
+        vel = member(rets, 0, b, 2 * n_p, like).reshape(pv)
+        omg = member(rets, 1, b, n_p, like)
+        vs = member(rets, 2, b, 2 * n_p, like).reshape(pv)
+        pn = member(rets, 3, b, cn, like).reshape(pc)
+        pt = member(rets, 4, b, cn, like).reshape(pc)
+        wpn = member(rets, 5, b, cw, like).reshape(pw)
+        wpt = member(rets, 6, b, cw, like).reshape(pw)
+        vel[:] = member(args, 0, b, 2 * n_p, like).reshape(pv)
+        omg[:] = member(args, 1, b, n_p, like)
         vs[:] = 0
-        pn[:] = _member(args, 2, b, cn, like).reshape(pc)
-        pt[:] = _member(args, 3, b, cn, like).reshape(pc)
-        wpn[:] = _member(args, 4, b, cw, like).reshape(pw)
-        wpt[:] = _member(args, 5, b, cw, like).reshape(pw)
-        f = [_member(args, k, b, cn, like).reshape(pc) for k in (10, 12, 13, 14, 15, 17, 18)]
-        fw = [_member(args, k, b, cw, like).reshape(pw) for k in (22, 23, 24, 25, 26, 28, 29)]
-        u = [_member(args, k, b, cn, _U8).reshape(pc) for k in (7, 8, 16)]
-        uw = [_member(args, k, b, cw, _U8).reshape(pw) for k in (19, 20, 27)]
-        ints = _member(args, 35, b, 2, _I32)
-        solve(vel, omg, vs, pn, pt, wpn, wpt, _member(args, 6, b, cn, _I32).reshape(pc),
-              u[0], u[1], _member(args, 9, b, 2 * cn, like).reshape(pc3), f[0],
-              _member(args, 11, b, n_p, like), f[1], f[2], f[3], f[4], u[2], f[5], f[6],
-              uw[0], uw[1], _member(args, 21, b, 2 * cw, like).reshape(pw3), fw[0], fw[1], fw[2], fw[3], fw[4],
-              uw[2], fw[5], fw[6],
-              _member(args, 30, b, n_p, like), _member(args, 31, b, n_p, like), _member(args, 32, b, 1, like)[0],
-              _member(args, 33, b, 1, like)[0], _member(args, 34, b, 7, like), ints[0], ints[1] != 0,
-              _member(rets, 7, b, 1, like), _member(rets, 8, b, 1, _I32), _member(rets, 9, b, 1, _I32))
+        pn[:] = member(args, 2, b, cn, like).reshape(pc)
+        pt[:] = member(args, 3, b, cn, like).reshape(pc)
+        wpn[:] = member(args, 4, b, cw, like).reshape(pw)
+        wpt[:] = member(args, 5, b, cw, like).reshape(pw)
+        solve(vel, omg, vs, pn, pt, wpn, wpt, *operands(args, b, like, n_p, n_col, n_wall),
+              member(rets, 7, b, 1, like), member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32), False)
 
 
 @njit(cache=True)
-def _handle(frame, like):
-    """The XLA_FFI_Handler's body, for arrays of ``like``'s dtype; 0 (NULL: no error).  The
+def frame_buffers(frame):
+    """(execute, args, rets) of an XLA_FFI_CallFrame: whether the call does work (the
+    execute stage), and the addresses of its operands' and results' buffer pointers.  The
     call frame in 64-bit words: extension_start at 1, stage (int32) at 4, args.args at 9,
     rets.rets at 14 (xla/ffi/api/c_api.h, API 0.3)."""
     ext = frame[1]
-    if ext != 0 and carray(_pointer(ext, _I32), 4)[2] == 1:
+    if ext != 0 and carray(pointer(ext, I32), 4)[2] == 1:
         # XLA_FFI_Extension_Metadata: report the API version (0.3) and no traits
-        addr = carray(_pointer(ext, _I64), 4)[3]
-        md, md32 = carray(_pointer(addr, _I64), 6), carray(_pointer(addr, _I32), 12)
+        addr = carray(pointer(ext, I64), 4)[3]
+        md, md32 = carray(pointer(addr, I64), 6), carray(pointer(addr, I32), 12)
         md[1] = 24
         md[2] = 0
         md32[6] = 0
         md32[7] = 3
         md32[8] = 0
         md[5] = 0
-        return 0
-    if (frame[4] & 0xFFFFFFFF) != 3:
-        return 0                      # only the execute stage does work
-    _run(carray(_pointer(frame[9], _I64), N_ARGS), carray(_pointer(frame[14], _I64), N_RETS), like)
+        return False, 0, 0
+    return (frame[4] & 0xFFFFFFFF) == 3, frame[9], frame[14]
+
+
+@njit(cache=True)
+def _handle(frame, like):
+    """The XLA_FFI_Handler's body, for arrays of ``like``'s dtype; 0 (NULL: no error)."""
+    execute, args, rets = frame_buffers(frame)
+    if execute:
+        _run(carray(pointer(args, I64), N_ARGS), carray(pointer(rets, I64), N_RETS), like)
     return 0
 
 
-_F32, _F64 = np.empty(0, np.float32), np.empty(0, np.float64)
-_SIGNATURE = types.int64(types.CPointer(types.int64))   # XLA_FFI_Error* (XLA_FFI_CallFrame*)
+F32, F64 = np.empty(0, np.float32), np.empty(0, np.float64)
+SIGNATURE = types.int64(types.CPointer(types.int64))   # XLA_FFI_Error* (XLA_FFI_CallFrame*)
 
 
 def make_handler(dtype):
     """The XLA_FFI_Handler for arrays of ``dtype`` ("float32" or "float64"), compiled on
     first use of that precision (numba caches it)."""
     if dtype == "float32":
-        @cfunc(_SIGNATURE, cache=True)
+        @cfunc(SIGNATURE, cache=True)
         def handler_float32(frame):
-            return _handle(frame, _F32)
+            return _handle(frame, F32)
         return handler_float32
 
-    @cfunc(_SIGNATURE, cache=True)
+    @cfunc(SIGNATURE, cache=True)
     def handler_float64(frame):
-        return _handle(frame, _F64)
+        return _handle(frame, F64)
     return handler_float64

@@ -13,9 +13,13 @@ layout (docs/performance.md, session 13: 20 sweeps of a step of the paper's fall
 against 3.3 ms for the dense vectorised passes).
 
 Transformations: under ``jax.vmap`` the kernel loops over the members (``broadcast_all``,
-one call for the batch); any derivative (``jvp``, ``grad``) is taken through the
-vectorised sweeps of ``_solver`` (a ``custom_jvp`` whose rule is their JVP), so a
-differentiated run solves with those and is exactly what it was before this kernel.
+one call for the batch).  Derivatives: the loop is a ``custom_jvp`` whose tangent map is a
+primitive (``_tangent_p``), linear in the tangents.  Forward mode evaluates it as the JVP
+of the vectorised passes (``_solver.passes`` on the loop's operands); reverse mode
+transposes it into the reverse sweeps (``_adjoint``), one more compiled loop over the same
+listed contacts, which replays the step's sweeps and walks them backwards.  A gradient
+thus costs about two more loops, not the dense passes' reverse mode (docs/performance.md,
+session 14), and ``tol`` > 0 can be reversed: the sweeps done are replayed.
 Nesterov acceleration (``Solver.accelerate``) is not in the kernel: ``kernel_for`` picks
 the vectorised sweeps then.
 """
@@ -27,11 +31,13 @@ import functools
 import threading
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
+from jax.interpreters import ad, batching, mlir
 
 from ._law import inv_mass
-from ._solver import Solution, gauss_seidel as _xla_gauss_seidel
+from ._solver import Contacts, Solution, passes
 
 __all__ = ["gauss_seidel", "kernel_for"]
 
@@ -54,70 +60,158 @@ _LOCK = threading.Lock()
 _HANDLERS: dict = {}
 
 
-def _target(dtype) -> str:
-    """The FFI target for arrays of ``dtype``, registered on first use (at trace time, so
-    before any program that calls it is compiled or loaded from JAX's cache): numba
-    compiles the loop for that precision (about 20 s) or loads it from its cache (0.6 s),
-    only for runs that use it."""
-    name = jnp.dtype(dtype).name
+def _registered(kind, dtype) -> str:
+    """The FFI target of ``kind`` ("gauss_seidel": the sweeps, ``_loop``; "vjp": the
+    reverse sweeps, ``_adjoint``) for arrays of ``dtype``, registered on first use (at
+    trace time, so before any program that calls it is compiled or loaded from JAX's
+    cache): numba compiles it for that precision (about 20 s) or loads it from its cache
+    (0.6 s), only for runs that use it."""
+    name = f"jaxgran_{kind}_{jnp.dtype(dtype).name}"
     with _LOCK:
         if name not in _HANDLERS:
-            from . import _loop
-            handler = _loop.make_handler(name)
-            jax.ffi.register_ffi_target(f"jaxgran_gauss_seidel_{name}",
-                                        jax.ffi.pycapsule(ctypes.c_void_p(handler.address)), platform="cpu")
+            if kind == "vjp":
+                from . import _adjoint as module
+            else:
+                from . import _loop as module
+            handler = module.make_handler(jnp.dtype(dtype).name)
+            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(ctypes.c_void_p(handler.address)), platform="cpu")
             _HANDLERS[name] = handler        # keeps the compiled code alive
-    return f"jaxgran_gauss_seidel_{name}"
+    return name
+
+
+_target = functools.partial(_registered, "gauss_seidel")
+_vjp_target = functools.partial(_registered, "vjp")
 
 
 def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
     """``_solver.gauss_seidel`` (without ``accelerate``) by the compiled loop; same
     arguments and ``Solution`` (``swept``: the particles with a listed contact)."""
-    return _solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, float(tol), bool(friction),
-                  float(relax), float(dt))
-
-
-@functools.partial(jax.custom_jvp, nondiff_argnums=(9, 10, 11, 12, 13))
-def _solve(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
-    # the FFI call's operands and results, in the order ``_loop._run`` reads them
     dtype = vel.dtype
     n_p = vel.shape[0]
     inv_m = inv_mass(mass)
-    inv_i = inv_m / (q * radius * radius)
     pn, pt, wall_pn, wall_pt = warm
     if walls is None:
         none = jnp.zeros((0, n_p), dtype)
         flags = jnp.zeros((0, n_p), jnp.bool_)
-        w = dict(valid=flags, near=flags, n=jnp.zeros((0, n_p, 2), dtype), gap=none, inv_mn=none, inv_mt=none,
-                 target_n=none, target_t=none, impact=flags, tau=none, un0=none)
-        w_pn, w_pt = none, none
+        walls_ = Contacts(flags, flags, flags, jnp.zeros((0, n_p, 2), dtype), none, none, none, none, none, none,
+                          none, flags, none, none)
+        w_pn = w_pt = none
     else:
-        w = walls._asdict()
-        w_pn, w_pt = wall_pn, wall_pt
-    c = pairs
+        walls_, w_pn, w_pt = walls, wall_pn, wall_pt
+    c, w = pairs, walls_
+    floats = (vel, omg, pn, pt, w_pn, w_pt, c.n, c.gap, c.r, c.r_other, c.inv_mn, c.inv_mt, c.target_n, c.target_t,
+              c.tau, c.un0, w.n, w.gap, w.r, w.inv_mn, w.inv_mt, w.target_n, w.target_t, w.tau, w.un0,
+              inv_m, inv_m / (q * radius * radius), params.mu, params.mu_wall)
+    floats = tuple(jnp.asarray(a, dtype) for a in floats)
     flag = lambda a: a if a.dtype == jnp.bool_ else a.astype(jnp.bool_)   # PRED: one byte, read as uint8
-    consts = jnp.array([0.0, 0.5 * dt, dt, relax, tol, np.inf, 1 / dt], dtype)
-    ints = jnp.array([sweeps, int(friction)], jnp.int32)
-    scalar = lambda a: jnp.asarray(a, dtype).reshape(())
-    args = (vel, omg, pn, pt, w_pn, w_pt, c.partner.astype(jnp.int32), flag(c.valid), flag(c.near), c.n, c.gap,
-            radius.astype(dtype), c.inv_mn, c.inv_mt, c.target_n, c.target_t, flag(c.impact), c.tau, c.un0,
-            flag(w["valid"]), flag(w["near"]), w["n"], w["gap"], w["inv_mn"], w["inv_mt"], w["target_n"],
-            w["target_t"], flag(w["impact"]), w["tau"], w["un0"],
-            inv_m.astype(dtype), inv_i.astype(dtype), scalar(params.mu), scalar(params.mu_wall), consts, ints)
-    shape = lambda a, dt_=dtype: jax.ShapeDtypeStruct(a.shape, dt_)
-    out = (shape(vel), shape(omg), shape(vel), shape(pn), shape(pt), shape(w_pn), shape(w_pt),
-           jax.ShapeDtypeStruct((), dtype), jax.ShapeDtypeStruct((), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
-    v, om, vs, pn, pt, w_pn, w_pt, res, k, swept = jax.ffi.ffi_call(_target(dtype), out,
-                                                                    vmap_method="broadcast_all")(*args)
+    others = (c.partner.astype(jnp.int32), flag(c.valid), flag(c.near), flag(c.impact), flag(w.valid), flag(w.near),
+              flag(w.impact))
+    static = (int(sweeps), float(tol), bool(friction), float(relax), float(dt))
+    v, om, vs, pn, pt, w_pn, w_pt, res, k, swept = _kernel(floats, others, static)
     if walls is None:
         w_pn, w_pt = wall_pn, wall_pt
     return Solution(v, om, vs, (pn, pt, w_pn, w_pt), res, k, swept)
 
 
-@_solve.defjvp
-def _solve_jvp(sweeps, tol, friction, relax, dt, primals, tangents):
-    # derivatives through the vectorised sweeps: the same Gauss-Seidel, differentiable
-    def xla(vel, omg, pairs, walls, warm, params, mass, radius, q):
-        return _xla_gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction,
-                                 relax, dt)
-    return jax.jvp(xla, primals, tangents)
+def _ffi_operands(floats, others, static):
+    """The call's operands in ``_loop``'s order, with the constants (``N_CONSTS``) and
+    (sweeps, friction) broadcast over any leading batch axes of the velocities."""
+    (vel, omg, pn, pt, w_pn, w_pt, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, tau, un0, w_n, w_gap, w_r, w_inv_mn,
+     w_inv_mt, w_tn, w_tt, w_tau, w_un0, inv_m, inv_i, mu, mu_w) = floats
+    partner, valid, near, impact, w_valid, w_near, w_impact = others
+    sweeps, tol, friction, relax, dt = static
+    lead = vel.shape[:-2]
+    consts = jnp.broadcast_to(jnp.array([0.0, 0.5 * dt, dt, relax, tol, np.inf, 1 / dt, 0.5, 1.0], vel.dtype),
+                              lead + (9,))
+    ints = jnp.broadcast_to(jnp.array([sweeps, int(friction)], jnp.int32), lead + (2,))
+    return (vel, omg, pn, pt, w_pn, w_pt, partner, valid, near, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, impact,
+            tau, un0, w_valid, w_near, w_n, w_gap, w_r, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+            inv_m, inv_i, mu, mu_w, consts, ints)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def _kernel(floats, others, static):
+    vel, omg, pn, pt, w_pn, w_pt = floats[:6]
+    dtype = vel.dtype
+    shape = lambda a, dt_=dtype: jax.ShapeDtypeStruct(a.shape, dt_)
+    out = (shape(vel), shape(omg), shape(vel), shape(pn), shape(pt), shape(w_pn), shape(w_pt),
+           jax.ShapeDtypeStruct((), dtype), jax.ShapeDtypeStruct((), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
+    return tuple(jax.ffi.ffi_call(_target(dtype), out, vmap_method="broadcast_all")(
+        *_ffi_operands(floats, others, static)))
+
+
+@_kernel.defjvp
+def _kernel_jvp(static, primals, tangents):
+    floats, others = primals
+    out = _kernel(floats, others, static)
+    d = _tangent_p.bind(*floats, *others, *tangents[0], static=static, lead=0)
+    res, k, swept = out[7:]
+    int_zero = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)
+    # the residual is a diagnostic: its derivative is taken as zero
+    return out, tuple(d) + (jnp.zeros_like(res), int_zero(k), int_zero(swept))
+
+
+# The tangent map of the sweeps, a primitive linear in its last operands (the floats'
+# tangents): evaluated by the JVP of the vectorised passes (forward mode), transposed by
+# the reverse sweeps of ``_adjoint`` (reverse mode).  ``lead``: leading batch axes.
+_tangent_p = jax.extend.core.Primitive("jaxgran_gauss_seidel_tangent")
+_tangent_p.multiple_results = True
+_N_FLOATS, _N_OTHERS = 29, 7
+
+
+def _reference(floats, others, static):
+    """The vectorised passes on the loop's operands: (vel, omega, v_split, pn, pt, wall_pn, wall_pt)."""
+    (vel, omg, pn, pt, w_pn, w_pt, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, tau, un0, w_n, w_gap, w_r, w_inv_mn,
+     w_inv_mt, w_tn, w_tt, w_tau, w_un0, inv_m, inv_i, mu, mu_w) = floats
+    partner, valid, near, impact, w_valid, w_near, w_impact = others
+    sweeps, tol, friction, relax, dt = static
+    pairs = Contacts(partner, valid, near, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, impact, tau, un0)
+    walls = None
+    if w_gap.shape[0]:
+        walls = Contacts(jnp.zeros(w_gap.shape, jnp.int32), w_valid, w_near, w_n, w_gap, w_r, jnp.zeros_like(w_r),
+                         w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0)
+    sol = passes(vel, omg, pairs, walls, (pn, pt, w_pn, w_pt), mu, mu_w, inv_m, inv_i, sweeps, tol, friction, relax,
+                 dt)
+    return (sol.vel, sol.omega, sol.v_split) + tuple(sol.impulses)
+
+
+def _tangent(*ops, static, lead):
+    floats, others = ops[:_N_FLOATS], ops[_N_FLOATS:_N_FLOATS + _N_OTHERS]
+    dfloats = ops[_N_FLOATS + _N_OTHERS:]
+
+    def one(floats, others, dfloats):
+        return jax.jvp(lambda f: _reference(f, others, static), (floats,), (dfloats,))[1]
+    for _ in range(lead):
+        one = jax.vmap(one)
+    return list(one(floats, others, dfloats))
+
+
+def _tangent_abstract(*ops, static, lead):
+    vel, omg, pn, pt, w_pn, w_pt = ops[:6]
+    return [jax.core.ShapedArray(a.shape, a.dtype) for a in (vel, omg, vel, pn, pt, w_pn, w_pt)]
+
+
+def _tangent_transpose(cts, *ops, static, lead):
+    floats, others = ops[:_N_FLOATS], ops[_N_FLOATS:_N_FLOATS + _N_OTHERS]
+    vel, omg, pn, pt, w_pn, w_pt = floats[:6]
+    cts = [jnp.zeros(a.shape, a.dtype) if type(ct) is ad.Zero else ct
+           for ct, a in zip(cts, (vel, omg, vel, pn, pt, w_pn, w_pt))]
+    out = tuple(jax.ShapeDtypeStruct(f.shape, f.dtype) for f in floats)
+    grads = jax.ffi.ffi_call(_vjp_target(vel.dtype), out, vmap_method="broadcast_all")(
+        *_ffi_operands(floats, others, static), *cts)
+    return [None] * (_N_FLOATS + _N_OTHERS) + list(grads)
+
+
+def _tangent_batch(ops, dims, *, static, lead):
+    size = next(a.shape[d] for a, d in zip(ops, dims) if d is not batching.not_mapped)
+    ops = [jnp.broadcast_to(a, (size,) + a.shape) if d is batching.not_mapped else jnp.moveaxis(a, d, 0)
+           for a, d in zip(ops, dims)]
+    out = _tangent_p.bind(*ops, static=static, lead=lead + 1)
+    return out, [0] * len(out)
+
+
+_tangent_p.def_impl(_tangent)
+_tangent_p.def_abstract_eval(_tangent_abstract)
+mlir.register_lowering(_tangent_p, mlir.lower_fun(_tangent, multiple_results=True))
+ad.primitive_transposes[_tangent_p] = _tangent_transpose
+batching.primitive_batchers[_tangent_p] = _tangent_batch

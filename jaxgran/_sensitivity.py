@@ -23,6 +23,7 @@ import numpy as np
 from . import _run
 from ._active import dense_if_transformed
 from ._contacts import OVERFLOW_DOMAIN, ContactCache, describe_overflow
+from ._native import kernel_for
 from ._rollout import rollout
 from ._simulate import ContactOverflowError
 from ._step import allocate_members, friction_on, init_contacts
@@ -270,10 +271,10 @@ def prepare(loss, scene, params, state, solver, t_end, *, wrt, ensemble=None, mo
     wrt = _check_wrt(wrt, allow_state)
     if mode not in ("reverse", "forward"):
         raise ValueError(f"mode must be 'reverse' or 'forward', got {mode!r}")
-    if mode == "reverse" and solver.tol > 0:
-        raise ValueError(f"Solver.tol = {solver.tol!r} > 0 stops the sweeps in a while_loop, which reverse-mode "
-                         "gradients cannot pass: the gradient needs Solver(tol=0) (a fixed sweep count), "
-                         "or mode='forward'")
+    if mode == "reverse" and solver.tol > 0 and kernel_for(solver) != "numba":
+        raise ValueError(f"Solver.tol = {solver.tol!r} > 0 stops the vectorised sweeps (kernel "
+                         f"{kernel_for(solver)!r}) in a while_loop, which reverse-mode gradients cannot pass: the "
+                         "gradient needs Solver(tol=0) (a fixed sweep count), kernel='numba' or mode='forward'")
     remat, policy = _check_policy(checkpoint)
     if record is None:
         record = getattr(loss, "record", ("states",))

@@ -49,7 +49,7 @@ import jax.numpy as jnp
 
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
-__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "slot_impulse", "split_target",
+__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "passes", "slot_impulse", "split_target",
            "WALL_NORMALS",
            "compensated", "two_sum"]
 
@@ -272,7 +272,7 @@ def _pass(vel, omg, v_split, pn, pt, qn, c: Contacts, mu, inv_m, inv_i, friction
     return vel, omg, v_split, pn_new, pt_new, qn_new, jnp.max(res, initial=0.0)
 
 
-def _extrapolate(vel, omg, cur, prev, beta, pairs, walls, params, inv_m, inv_i, friction):
+def _extrapolate(vel, omg, cur, prev, beta, pairs, walls, mu, mu_wall, inv_m, inv_i, friction):
     """Nesterov's step: impulses cur + beta (cur - prev), projected back onto the
     Coulomb cone (P_n >= 0, |P_t| <= mu P_n), and the velocities moved with them.
     Both slots of a pair extrapolate the same numbers, so momentum stays exact."""
@@ -282,9 +282,9 @@ def _extrapolate(vel, omg, cur, prev, beta, pairs, walls, params, inv_m, inv_i, 
         return ypn, ypt, jnp.sum(slot_impulse(c, ypn - pn, ypt - pt), axis=0), -jnp.sum(c.r * (ypt - pt), axis=0)
 
     (pn, pt, wall_pn, wall_pt), (ppn, ppt, prev_wall_pn, prev_wall_pt) = cur, prev
-    pn, pt, dv, dom = one(pairs, pn, pt, ppn, ppt, params.mu)
+    pn, pt, dv, dom = one(pairs, pn, pt, ppn, ppt, mu)
     if walls is not None:
-        wall_pn, wall_pt, dv2, dom2 = one(walls, wall_pn, wall_pt, prev_wall_pn, prev_wall_pt, params.mu_wall)
+        wall_pn, wall_pt, dv2, dom2 = one(walls, wall_pn, wall_pt, prev_wall_pn, prev_wall_pt, mu_wall)
         dv, dom = dv + dv2, dom + dom2
     vel = vel + inv_m[:, None] * dv
     omg = omg + inv_i * dom if friction else omg
@@ -307,7 +307,14 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
     ``tol``) is plain.  Returns a ``Solution``.
     """
     inv_m = inv_mass(mass)
-    inv_i = inv_m / (q * radius * radius)
+    return passes(vel, omg, pairs, walls, warm, params.mu, params.mu_wall, inv_m, inv_m / (q * radius * radius),
+                  sweeps, tol, friction, relax, dt, accelerate)
+
+
+def passes(vel, omg, pairs: Contacts, walls: Contacts | None, warm, mu, mu_wall, inv_m, inv_i, sweeps, tol, friction,
+           relax, dt, accelerate=False):
+    """``gauss_seidel`` from the friction coefficients and the particles' inverse masses
+    and inertias (1/kg, 1/(kg m^2)): what ``_native``'s loop takes."""
     qp = jnp.zeros_like(pairs.gap)
     qw = None if walls is None else jnp.zeros_like(walls.gap)
 
@@ -318,7 +325,7 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
             outs = []
             for j in range(walls.gap.shape[0]):
                 cj = jax.tree_util.tree_map(lambda a: a[j], walls)
-                vel, omg, v_split, a1, a2, a3, r = _pass(vel, omg, v_split, wall_pn[j], wall_pt[j], qw[j], cj, params.mu_wall,
+                vel, omg, v_split, a1, a2, a3, r = _pass(vel, omg, v_split, wall_pn[j], wall_pt[j], qw[j], cj, mu_wall,
                                                    inv_m, inv_i, friction, relax, dt, pair=False)
                 outs.append((a1, a2, a3))
                 res = jnp.maximum(res, r)
@@ -327,7 +334,7 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
         def colour(cc, xs):
             vel, omg, v_split, res = cc
             c, pn_c, pt_c, q_c = xs
-            vel, omg, v_split, a1, a2, a3, r = _pass(vel, omg, v_split, pn_c, pt_c, q_c, c, params.mu,
+            vel, omg, v_split, a1, a2, a3, r = _pass(vel, omg, v_split, pn_c, pt_c, q_c, c, mu,
                                                inv_m, inv_i, friction, relax, dt, pair=True)
             return (vel, omg, v_split, jnp.maximum(res, r)), (a1, a2, a3)
 
@@ -342,7 +349,8 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
             kf = k.astype(vel.dtype)
             last = (k >= sweeps) | (res < tol) if tol > 0 else k >= sweeps
             beta = jnp.where(last, 0, kf / (kf + 3))
-            vel, omg, y = _extrapolate(vel, omg, cur, carry[5], beta, pairs, walls, params, inv_m, inv_i, friction)
+            vel, omg, y = _extrapolate(vel, omg, cur, carry[5], beta, pairs, walls, mu, mu_wall, inv_m, inv_i,
+                                       friction)
             return (vel, omg, v_split), y, qs, res, k, cur
 
     big = jnp.asarray(jnp.inf, vel.dtype)

@@ -188,9 +188,11 @@ class Solver:
     sweeps:   Gauss-Seidel sweeps per step (the cap when ``tol`` > 0).
     tol:      stop sweeping when the largest velocity correction of a sweep,
               over all contacts, is below ``tol`` (m/s); 0 runs every sweep.
-              The sweeps are then a ``while_loop``: a converged step costs only
-              the sweeps it did, forward-mode derivatives work, reverse mode
-              (``jax.grad``) does not -- differentiate with ``tol`` = 0.
+              A converged step costs only the sweeps it did.  Derivatives: forward
+              mode works with either kernel; reverse mode (``jax.grad``) replays the
+              sweeps done with ``kernel="numba"``, while the vectorised sweeps'
+              ``while_loop`` (``kernel="xla"``) cannot be reversed -- there
+              differentiate with ``tol`` = 0.
     skin:     neighbour-list margin in metres; ``None`` means 0.2 of the largest
               diameter.  The list is rebuilt when the particles have moved
               skin/2 relative to each other (less the mean displacement).
@@ -234,8 +236,10 @@ class Solver:
               particles: any device, every transform) or "numba" (one compiled loop
               over the contacts that can take an impulse, in the same colour order,
               called by XLA inside the compiled step; CPU only).  Both give the same
-              impulses to round-off; derivatives are always taken through "xla"'s
-              sweeps.  ``None``: "numba" on a CPU backend unless ``accelerate``,
+              impulses to round-off.  Through "numba", forward-mode derivatives are
+              the vectorised sweeps' JVP and reverse mode runs the reverse sweeps
+              over the same contacts (``jaxgran._adjoint``); they agree to
+              round-off.  ``None``: "numba" on a CPU backend unless ``accelerate``,
               else "xla" (``jaxgran._native``).
     """
 

@@ -197,11 +197,12 @@ def test_a_vmapped_rebuild_check_builds_only_inside_its_loop():
     one = jg.State(jnp.array(x), jnp.zeros((n, 2)), jnp.zeros(n))
     states = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), one)
     states = jg.init_contacts(scene, states, jg.Solver(dt=1e-5))
-    check = jax.vmap(lambda s: _contacts.rebuild_if_needed(s.contacts, s.x, scene.radius, 0))
-    hlo = jax.jit(check).lower(states).compile().as_text()
+    check = jax.jit(jax.vmap(lambda s: _contacts.rebuild_if_needed(s.contacts, s.x, scene.radius, 0)))
+    compiled = check.lower(states).compile()
+    hlo = compiled.as_text()
     entry = hlo[hlo.index("\nENTRY"):]
     entry = entry[:entry.index("\n}")]
     assert " while(" in entry and " sort(" not in entry
     moved = states.replace(x=states.x.at[1, 0].add(jnp.array([0.6 * states.contacts.skin, 0.0])))
-    _, rebuilt = check(moved)
+    _, rebuilt = compiled(moved)
     np.testing.assert_array_equal(np.asarray(rebuilt), [False, True])

@@ -1,7 +1,7 @@
 """The compiled sweep loop (``Solver(kernel="numba")``, ``jaxgran._native``) makes the very
 updates of the vectorised colour passes (``kernel="xla"``): the same impulses to float
-round-off on the paper's pile, under ``vmap`` each member's own result, and derivatives
-taken through the vectorised sweeps."""
+round-off on the paper's pile, and under ``vmap`` each member's own result (its
+derivatives: ``test_adjoint``)."""
 
 import functools
 
@@ -120,22 +120,6 @@ def test_numba_kernel_under_nested_vmap_gives_each_members_own_result():
     for a, mu in enumerate(mus):
         for b, mw in enumerate(mu_walls):
             np.testing.assert_array_equal(np.asarray(batch[a, b]), np.asarray(one(mu, mw)))
-
-
-def test_gradient_through_the_numba_kernel_is_the_vectorised_ones():
-    scene, params, state = released_pile()
-    args = prepared(scene, params, state, XLA)
-
-    def loss(mu, kernel):
-        sol = solved(args, params.replace(mu=mu), scene.mass, scene.radius, scene.q, kernel=kernel, sweeps=5)
-        return jnp.sum(sol.omega ** 2)
-
-    mu = jnp.asarray(params.mu, jnp.float32)
-    g_xla = jax.grad(loss)(mu, "xla")
-    g_numba = jax.grad(loss)(mu, "numba")
-    assert float(jnp.abs(g_xla)) > 0
-    # the same derivative program, compiled within another one: equal to an ulp
-    np.testing.assert_allclose(float(g_numba), float(g_xla), rtol=1e-6)
 
 
 def test_a_scene_without_walls_runs_through_the_numba_kernel():

@@ -110,7 +110,7 @@ def test_bad_inputs_raise_naming_the_value():
     with pytest.raises(ValueError, match=r"\['mu_floor', 'h0'\]"):
         run(wrt=("mu_floor", "eps", "h0"))
     with pytest.raises(ValueError, match="tol=0"):
-        run(solver=jg.Solver(dt=1e-5, tol=1e-6))
+        run(solver=jg.Solver(dt=1e-5, tol=1e-6, kernel="xla"))
     with pytest.raises(ValueError, match="mode"):
         run(mode="backward")
     with pytest.raises(ValueError, match="ensemble = 3 but state holds 1"):

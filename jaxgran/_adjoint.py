@@ -1,0 +1,428 @@
+"""The reverse sweeps: the vector-Jacobian product of ``_loop.solve`` (numba), and the
+XLA FFI handler that calls it (``_native`` binds it as the transpose of the sweeps'
+tangent map).
+
+``adjoint`` replays the step's sweeps with ``record`` (the log holds what each contact
+update started from), then walks the log backwards, each update's local derivative
+taken by hand: the same piecewise-linear maps as ``_solver._pass`` (Signorini, the
+Coulomb clip, the overlap correction's projections), with JAX's convention at a tie of
+``max``/``min`` (half to each side), so that the result equals reverse mode through the
+vectorised passes to round-off (the tests compare them).  Its cost is about two
+forward solves of the listed contacts.  The residual is a diagnostic: its derivative is
+taken as zero.
+"""
+
+import numpy as np
+from numba import carray, cfunc, njit
+
+from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS, NX, NY, RI, RP, SIGNATURE, TN, TOI,
+                    TT, UN0, frame_buffers, member, operands, pointer, sizes, solve)
+
+__all__ = ["adjoint", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
+
+N_VJP_ARGS, N_VJP_RETS = N_ARGS + 7, 29
+"""Operands: the forward call's, then the cotangents of its results vel, omega, v_split,
+pn, pt, wall_pn, wall_pt.  Results: the cotangents of its floating operands, in their
+order (``_native.FLOATS``)."""
+
+# columns of a listed pair's derivative accumulator
+_GX, _GY, _GIMN, _GMN, _GMT, _GTN, _GTT, _GGAP, _GUN0, _GTOI, _GRI, _GRP, _GMI, _GMP, _GII, _GIP = range(16)
+
+
+@njit(inline="always")
+def _w(a, b, zero, half, one):
+    """d max(a, b) / da as JAX takes it: 1, 0, or half at a tie."""
+    return one if a > b else (zero if a < b else half)
+
+
+@njit(cache=True, error_model="numpy")
+def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, r_own, r_other, inv_mn, inv_mt, tn, tt,
+            impact, tau, un0, w_valid, w_near, w_n, w_gap, w_r, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau,
+            w_un0, inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
+            c_vel, c_omg, c_vs, c_pn, c_pt, c_wpn, c_wpt,
+            a_vel, a_omg, a_pn, a_pt, a_wpn, a_wpt, a_n, a_gap, a_r, a_ro, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0,
+            a_wn, a_wgap, a_wr, a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0, a_im, a_ii, a_mu, a_muw):
+    """One member: from the cotangents ``c_*`` of ``solve``'s results (velocities, spins,
+    split velocities, pair and wall impulses), the cotangents ``a_*`` of its floating
+    operands, in ``solve``'s order."""
+    for a in (a_pn, a_pt, a_wpn, a_wpt, a_gap, a_r, a_ro, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0, a_wgap, a_wr,
+              a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0):
+        a[:] = 0
+    a_n[:] = 0
+    a_wn[:] = 0
+    a_im[:] = 0
+    a_ii[:] = 0
+    zero, half_dt, relax, inv_dt, half, one = consts[0], consts[1], consts[3], consts[6], consts[7], consts[8]
+    n_col, n_p = partner.shape
+    vel, omg, vs = vel0.copy(), omg0.copy(), np.zeros_like(vel0)
+    pn, pt, wpn, wpt = pn0.copy(), pt0.copy(), wpn0.copy(), wpt0.copy()
+    res, k, swept = np.empty(1, vel0.dtype), np.empty(1, np.int32), np.empty(1, np.int32)
+    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at = solve(
+        vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, r_own, r_other, inv_mn, inv_mt, tn, tt,
+        impact, tau, un0, w_valid, w_near, w_n, w_gap, w_r, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+        inv_m, inv_i, mu, mu_w, consts, sweeps, friction, res, k, swept, True)
+    mv, mo, mw = fv.shape[0], fo.shape[0], wj.shape[0]
+    dtype = vel0.dtype
+
+    # the cotangents of the state as the sweeps leave it: velocities, spins, split
+    # velocities, each listed slot's impulses and correction (a pair's two slots are one)
+    a_vel[:] = c_vel
+    a_omg[:] = c_omg
+    a_vs = c_vs.copy()
+    apn, apt, aq = np.zeros(mv, dtype), np.zeros(mv, dtype), np.zeros(mv, dtype)
+    for c in range(n_col):
+        for s in range(v_end[c], v_end[c + 1]):
+            i, p = iv[s, 0], iv[s, 1]
+            apn[s] = c_pn[c, i] + c_pn[c, p]
+            if friction:
+                apt[s] = c_pt[c, i] + c_pt[c, p]
+    if not friction:                         # the tangential impulses pass through untouched
+        a_pt[:] = c_pt
+        a_wpt[:] = c_wpt
+    for s in range(mw):
+        j, i = wj[s], wi[s]
+        a_wpn[j, i] = c_wpn[j, i]
+        if friction:
+            a_wpt[j, i] = c_wpt[j, i]
+    aqw, aqo = np.zeros(mw, dtype), np.zeros(mo, dtype)
+    ga = np.zeros((mv, 16), dtype)
+    go = np.zeros((mo, 5), dtype)            # nx, ny, gap, un0, 1/W_n
+    amu = amuw = zero
+
+    for e in range(log.shape[0] - 1, -1, -1):
+        kind, s = log_at[e, 0], log_at[e, 1]
+        g = log[e]
+        if kind == 1:
+            i, p = iv[s, 0], iv[s, 1]
+            r = fv[s]
+            h = ga[s]
+            nx, ny, imn, mn, mt = r[NX], r[NY], r[IMN], r[MN], r[MT]
+            ri, rp, mi, mp = r[RI], r[RP], r[MI], r[MP]
+            dvx, dvy, wi_, wp_, dsx, dsy, p_n, p_t, q_old = g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8]
+            # the update again, forwards
+            un = dvx * nx + dvy * ny
+            big_a = p_n + (r[TN] - un) * mn
+            pn_new = max(big_a, zero)
+            pt_new = p_t
+            ut = big_b = m1 = bound = zero
+            if friction:
+                ut = (dvx * -ny + dvy * nx) - (ri * wi_ + rp * wp_)
+                bound = mu * pn_new
+                big_b = p_t + (r[TT] - ut) * mt
+                m1 = max(big_b, -bound)
+                pt_new = min(m1, bound)
+            dpn, dpt = pn_new - p_n, pt_new - p_t
+            big_g = (r[GAP] + half_dt * (r[UN0] + un + imn * dpn)) + r[TOI] * imn * pn_new
+            split = -(max(big_g, zero) + relax * min(big_g, zero)) * inv_dt
+            sn = dsx * nx + dsy * ny
+            big_q = q_old + (split - sn) * mn
+            dq = max(big_q, zero) - q_old
+            ix, iy = dpn * nx - dpt * ny, dpn * ny + dpt * nx
+            # and backwards: velocities (vel_i += m_i I, vel_p -= m_p I)
+            avix, aviy, avpx, avpy = a_vel[i, 0], a_vel[i, 1], a_vel[p, 0], a_vel[p, 1]
+            aix, aiy = mi * avix - mp * avpx, mi * aviy - mp * avpy
+            h[_GMI] += avix * ix + aviy * iy
+            h[_GMP] -= avpx * ix + avpy * iy
+            adpt = zero
+            if friction:                     # spins
+                aoi, aop = a_omg[i], a_omg[p]
+                adpt = -ri * r[II] * aoi - rp * r[IP] * aop
+                h[_GRI] -= dpt * r[II] * aoi
+                h[_GII] -= ri * dpt * aoi
+                h[_GRP] -= dpt * r[IP] * aop
+                h[_GIP] -= rp * dpt * aop
+            adpn = aix * nx + aiy * ny       # I = dpn n + dpt t
+            adpt += -aix * ny + aiy * nx
+            h[_GX] += aix * dpn + aiy * dpt
+            h[_GY] += -aix * dpt + aiy * dpn
+            asix, asiy, aspx, aspy = a_vs[i, 0], a_vs[i, 1], a_vs[p, 0], a_vs[p, 1]
+            si, sp = asix * nx + asiy * ny, aspx * nx + aspy * ny
+            adq = mi * si - mp * sp          # split velocities
+            h[_GMI] += dq * si
+            h[_GMP] -= dq * sp
+            h[_GX] += dq * (mi * asix - mp * aspx)
+            h[_GY] += dq * (mi * asiy - mp * aspy)
+            a_q = (aq[s] + adq) * _w(big_q, zero, zero, half, one)
+            aq_in = a_q - adq
+            asplit, asn = a_q * mn, -a_q * mn
+            h[_GMN] += a_q * (split - sn)
+            a_vs[i, 0] += asn * nx
+            a_vs[i, 1] += asn * ny
+            a_vs[p, 0] -= asn * nx
+            a_vs[p, 1] -= asn * ny
+            h[_GX] += asn * dsx
+            h[_GY] += asn * dsy
+            a_g = -asplit * inv_dt * (_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one))
+            h[_GGAP] += a_g
+            h[_GUN0] += half_dt * a_g
+            aun = half_dt * a_g
+            h[_GIMN] += a_g * (half_dt * dpn + r[TOI] * pn_new)
+            adpn += a_g * half_dt * imn
+            h[_GTOI] += a_g * imn * pn_new
+            apn_new = apn[s] + a_g * r[TOI] * imn + adpn
+            apn_in = -adpn
+            advx = advy = zero
+            if friction:                     # pt_new = min(max(B, -bound), bound)
+                apt_new = apt[s] + adpt
+                apt_in = -adpt
+                w1 = _w(bound, m1, zero, half, one)
+                am1 = apt_new * w1
+                ab = apt_new * (one - w1)
+                w2 = _w(big_b, -bound, zero, half, one)
+                ab_ = am1 * w2
+                ab -= am1 * (one - w2)
+                amu += ab * pn_new
+                apn_new += ab * mu
+                apt_in += ab_
+                h[_GTT] += ab_ * mt
+                aut = -ab_ * mt
+                h[_GMT] += ab_ * (r[TT] - ut)
+                advx, advy = -aut * ny, aut * nx
+                h[_GX] += aut * dvy
+                h[_GY] -= aut * dvx
+                a_omg[i] -= aut * ri
+                a_omg[p] -= aut * rp
+                h[_GRI] -= aut * wi_
+                h[_GRP] -= aut * wp_
+                apt[s] = apt_in
+            a_a = apn_new * _w(big_a, zero, zero, half, one)
+            apn[s] = apn_in + a_a
+            h[_GTN] += a_a * mn
+            aun -= a_a * mn
+            h[_GMN] += a_a * (r[TN] - un)
+            advx += aun * nx
+            advy += aun * ny
+            h[_GX] += aun * dvx
+            h[_GY] += aun * dvy
+            a_vel[i, 0] += advx
+            a_vel[i, 1] += advy
+            a_vel[p, 0] -= advx
+            a_vel[p, 1] -= advy
+            aq[s] = aq_in
+        elif kind == 2:
+            i, p = io[s, 0], io[s, 1]
+            r = fo[s]
+            h = go[s]
+            nx, ny, mn = r[0], r[1], r[4]
+            dvx, dvy, dsx, dsy, q_old = g[0], g[1], g[2], g[3], g[4]
+            un = dvx * nx + dvy * ny
+            big_g = r[2] + half_dt * (r[3] + un)
+            split = -(max(big_g, zero) + relax * min(big_g, zero)) * inv_dt
+            sn = dsx * nx + dsy * ny
+            big_q = q_old + (split - sn) * mn
+            dq = max(big_q, zero) - q_old
+            mi, mp = inv_m[i], inv_m[p]
+            asix, asiy, aspx, aspy = a_vs[i, 0], a_vs[i, 1], a_vs[p, 0], a_vs[p, 1]
+            si, sp = asix * nx + asiy * ny, aspx * nx + aspy * ny
+            adq = mi * si - mp * sp
+            a_im[i] += dq * si
+            a_im[p] -= dq * sp
+            h[0] += dq * (mi * asix - mp * aspx)
+            h[1] += dq * (mi * asiy - mp * aspy)
+            a_q = (aqo[s] + adq) * _w(big_q, zero, zero, half, one)
+            aqo[s] = a_q - adq
+            asplit, asn = a_q * mn, -a_q * mn
+            h[4] += a_q * (split - sn)
+            a_vs[i, 0] += asn * nx
+            a_vs[i, 1] += asn * ny
+            a_vs[p, 0] -= asn * nx
+            a_vs[p, 1] -= asn * ny
+            h[0] += asn * dsx
+            h[1] += asn * dsy
+            a_g = -asplit * inv_dt * (_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one))
+            h[2] += a_g
+            h[3] += half_dt * a_g
+            aun = half_dt * a_g
+            a_vel[i, 0] += aun * nx
+            a_vel[i, 1] += aun * ny
+            a_vel[p, 0] -= aun * nx
+            a_vel[p, 1] -= aun * ny
+            h[0] += aun * dvx
+            h[1] += aun * dvy
+        else:
+            j, i = wj[s], wi[s]
+            nx, ny = w_n[j, i, 0], w_n[j, i, 1]
+            imn, imt, rr, mi, ii = w_inv_mn[j, i], w_inv_mt[j, i], w_r[j, i], inv_m[i], inv_i[i]
+            ok = w_valid[j, i] != 0
+            vx, vy, wi_, vsx, vsy, p_n, p_t, q_old = g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7]
+            un = vx * nx + vy * ny
+            big_a = p_n + (w_tn[j, i] - un) / imn
+            pn_new = max(big_a, zero)
+            pt_new = p_t
+            ut = big_b = m1 = bound = zero
+            if friction:
+                ut = (vx * -ny + vy * nx) - rr * wi_
+                bound = mu_w * pn_new
+                big_b = p_t + (w_tt[j, i] - ut) / imt
+                m1 = max(big_b, -bound)
+                pt_new = min(m1, bound) if ok else zero
+            if not ok:
+                pn_new = zero
+            dpn, dpt = pn_new - p_n, pt_new - p_t
+            toi = (half_dt - w_tau[j, i]) if w_impact[j, i] != 0 else zero
+            big_g = (w_gap[j, i] + half_dt * (w_un0[j, i] + un + imn * dpn)) + toi * imn * pn_new
+            split = -(max(big_g, zero) + relax * min(big_g, zero)) * inv_dt
+            sn = vsx * nx + vsy * ny
+            big_q = q_old + (split - sn) / imn
+            dq = max(big_q, zero) - q_old
+            ix, iy = dpn * nx - dpt * ny, dpn * ny + dpt * nx
+            avix, aviy = a_vel[i, 0], a_vel[i, 1]
+            aix, aiy = mi * avix, mi * aviy
+            a_im[i] += avix * ix + aviy * iy
+            adpt = zero
+            if friction:
+                aoi = a_omg[i]
+                adpt = -rr * ii * aoi
+                a_wr[j, i] -= dpt * ii * aoi
+                a_ii[i] -= rr * dpt * aoi
+            adpn = aix * nx + aiy * ny
+            adpt += -aix * ny + aiy * nx
+            gx, gy = aix * dpn + aiy * dpt, -aix * dpt + aiy * dpn
+            asix, asiy = a_vs[i, 0], a_vs[i, 1]
+            si = asix * nx + asiy * ny
+            adq = mi * si
+            a_im[i] += dq * si
+            gx += dq * mi * asix
+            gy += dq * mi * asiy
+            a_q = (aqw[s] + adq) * _w(big_q, zero, zero, half, one)
+            aqw[s] = a_q - adq
+            asplit, asn = a_q / imn, -a_q / imn
+            gmn = a_q * (split - sn)
+            a_vs[i, 0] += asn * nx
+            a_vs[i, 1] += asn * ny
+            gx += asn * vsx
+            gy += asn * vsy
+            a_g = -asplit * inv_dt * (_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one))
+            a_wgap[j, i] += a_g
+            a_wun0[j, i] += half_dt * a_g
+            aun = half_dt * a_g
+            gimn = a_g * (half_dt * dpn + toi * pn_new)
+            adpn += a_g * half_dt * imn
+            if w_impact[j, i] != 0:
+                a_wtau[j, i] -= a_g * imn * pn_new
+            apn_new = a_wpn[j, i] + a_g * toi * imn + adpn
+            apn_in = -adpn
+            avx = avy = zero
+            if friction:
+                apt_new = (a_wpt[j, i] + adpt) if ok else zero
+                apt_in = -adpt
+                w1 = _w(bound, m1, zero, half, one)
+                am1 = apt_new * w1
+                ab = apt_new * (one - w1)
+                w2 = _w(big_b, -bound, zero, half, one)
+                ab_ = am1 * w2
+                ab -= am1 * (one - w2)
+                amuw += ab * pn_new
+                apn_new += ab * mu_w
+                apt_in += ab_
+                a_wtt[j, i] += ab_ / imt
+                aut = -ab_ / imt
+                a_wimt[j, i] -= ab_ * (w_tt[j, i] - ut) / (imt * imt)
+                avx, avy = -aut * ny, aut * nx
+                gx += aut * vy
+                gy -= aut * vx
+                a_omg[i] -= aut * rr
+                a_wr[j, i] -= aut * wi_
+                a_wpt[j, i] = apt_in
+            if not ok:
+                apn_new = zero
+            a_a = apn_new * _w(big_a, zero, zero, half, one)
+            a_wpn[j, i] = apn_in + a_a
+            a_wtn[j, i] += a_a / imn
+            aun -= a_a / imn
+            gmn += a_a * (w_tn[j, i] - un)
+            avx += aun * nx
+            avy += aun * ny
+            gx += aun * vx
+            gy += aun * vy
+            a_vel[i, 0] += avx
+            a_vel[i, 1] += avy
+            a_wn[j, i, 0] += gx
+            a_wn[j, i, 1] += gy
+            a_wimn[j, i] += gimn - gmn / (imn * imn)
+
+    # each listed slot's derivatives into its operands (a pair's at its lower end)
+    for c in range(n_col):
+        for s in range(v_end[c], v_end[c + 1]):
+            i, p = iv[s, 0], iv[s, 1]
+            h = ga[s]
+            mn, mt = fv[s, MN], fv[s, MT]
+            a_pn[c, i] = apn[s]
+            if friction:
+                a_pt[c, i] = apt[s]
+            a_n[c, i, 0] += h[_GX]
+            a_n[c, i, 1] += h[_GY]
+            a_imn[c, i] += h[_GIMN] - h[_GMN] * mn * mn
+            a_imt[c, i] += -h[_GMT] * mt * mt
+            a_tn[c, i] += h[_GTN]
+            a_tt[c, i] += h[_GTT]
+            a_gap[c, i] += h[_GGAP]
+            a_un0[c, i] += h[_GUN0]
+            if impact[c, i] != 0:
+                a_tau[c, i] -= h[_GTOI]
+            a_r[c, i] += h[_GRI]
+            a_ro[c, i] += h[_GRP]
+            a_im[i] += h[_GMI]
+            a_im[p] += h[_GMP]
+            a_ii[i] += h[_GII]
+            a_ii[p] += h[_GIP]
+        for s in range(n_end[c], n_end[c + 1]):
+            i = io[s, 0]
+            h = go[s]
+            mn = fo[s, 4]
+            a_n[c, i, 0] += h[0]
+            a_n[c, i, 1] += h[1]
+            a_gap[c, i] += h[2]
+            a_un0[c, i] += h[3]
+            a_imn[c, i] += -h[4] * mn * mn
+    a_mu[0] = amu
+    a_muw[0] = amuw
+
+
+@njit(cache=True)
+def _run(args, rets, like):
+    """Every member of the batch, one after another."""
+    nb, n_p, n_col, n_wall = sizes(args)
+    cn, cw = n_col * n_p, n_wall * n_p
+    pc, pw, pv, pc3, pw3 = (n_col, n_p), (n_wall, n_p), (n_p, 2), (n_col, n_p, 2), (n_wall, n_p, 2)
+    lengths = (2 * n_p, n_p, cn, cn, cw, cw, 2 * cn, cn, cn, cn, cn, cn, cn, cn, cn, cn,
+               2 * cw, cw, cw, cw, cw, cw, cw, cw, cw, n_p, n_p, 1, 1)
+    for b in range(nb):
+        o = [member(rets, m, b, lengths[m], like) for m in range(N_VJP_RETS)]
+        adjoint(member(args, 0, b, 2 * n_p, like).reshape(pv), member(args, 1, b, n_p, like),
+                member(args, 2, b, cn, like).reshape(pc), member(args, 3, b, cn, like).reshape(pc),
+                member(args, 4, b, cw, like).reshape(pw), member(args, 5, b, cw, like).reshape(pw),
+                *operands(args, b, like, n_p, n_col, n_wall),
+                member(args, 38, b, 2 * n_p, like).reshape(pv), member(args, 39, b, n_p, like),
+                member(args, 40, b, 2 * n_p, like).reshape(pv), member(args, 41, b, cn, like).reshape(pc),
+                member(args, 42, b, cn, like).reshape(pc), member(args, 43, b, cw, like).reshape(pw),
+                member(args, 44, b, cw, like).reshape(pw),
+                o[0].reshape(pv), o[1], o[2].reshape(pc), o[3].reshape(pc), o[4].reshape(pw), o[5].reshape(pw),
+                o[6].reshape(pc3), o[7].reshape(pc), o[8].reshape(pc), o[9].reshape(pc), o[10].reshape(pc),
+                o[11].reshape(pc), o[12].reshape(pc), o[13].reshape(pc), o[14].reshape(pc), o[15].reshape(pc),
+                o[16].reshape(pw3), o[17].reshape(pw), o[18].reshape(pw), o[19].reshape(pw), o[20].reshape(pw),
+                o[21].reshape(pw), o[22].reshape(pw), o[23].reshape(pw), o[24].reshape(pw), o[25], o[26],
+                o[27], o[28])
+
+
+@njit(cache=True)
+def _handle(frame, like):
+    execute, args, rets = frame_buffers(frame)
+    if execute:
+        _run(carray(pointer(args, I64), N_VJP_ARGS), carray(pointer(rets, I64), N_VJP_RETS), like)
+    return 0
+
+
+def make_handler(dtype):
+    """The XLA_FFI_Handler of the reverse sweeps for arrays of ``dtype``, compiled on the
+    first gradient in that precision (numba caches it)."""
+    if dtype == "float32":
+        @cfunc(SIGNATURE, cache=True)
+        def vjp_float32(frame):
+            return _handle(frame, F32)
+        return vjp_float32
+
+    @cfunc(SIGNATURE, cache=True)
+    def vjp_float64(frame):
+        return _handle(frame, F64)
+    return vjp_float64
