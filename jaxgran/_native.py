@@ -26,8 +26,11 @@ the vectorised sweeps then.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
+import os
+import tempfile
 import threading
 
 import jax
@@ -73,10 +76,30 @@ def _registered(kind, dtype) -> str:
                 from . import _adjoint as module
             else:
                 from . import _loop as module
-            handler = module.make_handler(jnp.dtype(dtype).name)
+            with _compiling(name):
+                handler = module.make_handler(jnp.dtype(dtype).name)
             jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(ctypes.c_void_p(handler.address)), platform="cpu")
             _HANDLERS[name] = handler        # keeps the compiled code alive
     return name
+
+
+@contextlib.contextmanager
+def _compiling(name):
+    """Holds a lock file while numba compiles or loads ``name``: another process that
+    needs the same kernel meanwhile (pytest's workers, a process pool) waits and then
+    loads it from numba's cache instead of compiling it a second time."""
+    try:
+        import fcntl
+        lock = open(os.path.join(tempfile.gettempdir(), f"{name}.lock"), "a")
+    except (ImportError, OSError):        # no POSIX locks here: each process compiles its own
+        yield
+        return
+    with lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 _target = functools.partial(_registered, "gauss_seidel")
