@@ -194,7 +194,8 @@ def grad(args):
     t_f, _ = timed(fwd, p0.mu_wall, repeat=2)
     t_g, dg = timed(g, p0.mu_wall, repeat=2)
     row(f"grad / forward, {n_steps} steps (N = 400)", f"{t_g / t_f:.2f}x",
-        f"forward {t_f:.2f} s ({jaxgran_kernel(solver)} kernel), grad {t_g:.2f} s (derivatives through the xla sweeps)")
+        f"forward {t_f:.2f} s ({jaxgran_kernel(solver)} kernel), grad {t_g:.2f} s "
+        f"({'its reverse sweeps' if jaxgran_kernel(solver) == 'numba' else 'the vectorised sweeps reversed'})")
     if jaxgran_kernel(solver) != "xla":
         xsolver = solver.replace(kernel="xla")
         fwd_x = jax.jit(lambda m: jnp.mean(jg.rollout(scene, p0.replace(mu_wall=m), state, xsolver, n_steps,

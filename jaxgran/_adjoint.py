@@ -20,10 +20,10 @@ from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS, NX,
 
 __all__ = ["adjoint", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
 
-N_VJP_ARGS, N_VJP_RETS = N_ARGS + 7, 29
+N_VJP_ARGS, N_VJP_RETS = N_ARGS + 7, 27
 """Operands: the forward call's, then the cotangents of its results vel, omega, v_split,
 pn, pt, wall_pn, wall_pt.  Results: the cotangents of its floating operands, in their
-order (``_native.FLOATS``)."""
+order (``floats`` in ``_native.gauss_seidel``)."""
 
 # columns of a listed pair's derivative accumulator
 _GX, _GY, _GIMN, _GMN, _GMT, _GTN, _GTT, _GGAP, _GUN0, _GTOI, _GRI, _GRP, _GMI, _GMP, _GII, _GIP = range(16)
@@ -36,30 +36,30 @@ def _w(a, b, zero, half, one):
 
 
 @njit(cache=True, error_model="numpy")
-def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, r_own, r_other, inv_mn, inv_mt, tn, tt,
-            impact, tau, un0, w_valid, w_near, w_n, w_gap, w_r, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau,
-            w_un0, inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
+def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
+            tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+            inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
             c_vel, c_omg, c_vs, c_pn, c_pt, c_wpn, c_wpt,
-            a_vel, a_omg, a_pn, a_pt, a_wpn, a_wpt, a_n, a_gap, a_r, a_ro, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0,
-            a_wn, a_wgap, a_wr, a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0, a_im, a_ii, a_mu, a_muw):
+            a_vel, a_omg, a_pn, a_pt, a_wpn, a_wpt, a_n, a_gap, a_r, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0,
+            a_wn, a_wgap, a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0, a_im, a_ii, a_mu, a_muw):
     """One member: from the cotangents ``c_*`` of ``solve``'s results (velocities, spins,
     split velocities, pair and wall impulses), the cotangents ``a_*`` of its floating
     operands, in ``solve``'s order."""
-    for a in (a_pn, a_pt, a_wpn, a_wpt, a_gap, a_r, a_ro, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0, a_wgap, a_wr,
-              a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0):
+    for a in (a_pn, a_pt, a_wpn, a_wpt, a_gap, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0, a_wgap, a_wimn, a_wimt,
+              a_wtn, a_wtt, a_wtau, a_wun0):
         a[:] = 0
+    for a1 in (a_r, a_im, a_ii):
+        a1[:] = 0
     a_n[:] = 0
     a_wn[:] = 0
-    a_im[:] = 0
-    a_ii[:] = 0
     zero, half_dt, relax, inv_dt, half, one = consts[0], consts[1], consts[3], consts[6], consts[7], consts[8]
     n_col, n_p = partner.shape
     vel, omg, vs = vel0.copy(), omg0.copy(), np.zeros_like(vel0)
     pn, pt, wpn, wpt = pn0.copy(), pt0.copy(), wpn0.copy(), wpt0.copy()
     res, k, swept = np.empty(1, vel0.dtype), np.empty(1, np.int32), np.empty(1, np.int32)
     fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at = solve(
-        vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, r_own, r_other, inv_mn, inv_mt, tn, tt,
-        impact, tau, un0, w_valid, w_near, w_n, w_gap, w_r, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+        vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt,
+        impact, tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
         inv_m, inv_i, mu, mu_w, consts, sweeps, friction, res, k, swept, True)
     mv, mo, mw = fv.shape[0], fo.shape[0], wj.shape[0]
     dtype = vel0.dtype
@@ -242,7 +242,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, r_ow
         else:
             j, i = wj[s], wi[s]
             nx, ny = w_n[j, i, 0], w_n[j, i, 1]
-            imn, imt, rr, mi, ii = w_inv_mn[j, i], w_inv_mt[j, i], w_r[j, i], inv_m[i], inv_i[i]
+            imn, imt, rr, mi, ii = w_inv_mn[j, i], w_inv_mt[j, i], radius[i], inv_m[i], inv_i[i]
             ok = w_valid[j, i] != 0
             vx, vy, wi_, vsx, vsy, p_n, p_t, q_old = g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7]
             un = vx * nx + vy * ny
@@ -273,7 +273,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, r_ow
             if friction:
                 aoi = a_omg[i]
                 adpt = -rr * ii * aoi
-                a_wr[j, i] -= dpt * ii * aoi
+                a_r[i] -= dpt * ii * aoi
                 a_ii[i] -= rr * dpt * aoi
             adpn = aix * nx + aiy * ny
             adpt += -aix * ny + aiy * nx
@@ -322,7 +322,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, r_ow
                 gx += aut * vy
                 gy -= aut * vx
                 a_omg[i] -= aut * rr
-                a_wr[j, i] -= aut * wi_
+                a_r[i] -= aut * wi_
                 a_wpt[j, i] = apt_in
             if not ok:
                 apn_new = zero
@@ -360,8 +360,8 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, r_ow
             a_un0[c, i] += h[_GUN0]
             if impact[c, i] != 0:
                 a_tau[c, i] -= h[_GTOI]
-            a_r[c, i] += h[_GRI]
-            a_ro[c, i] += h[_GRP]
+            a_r[i] += h[_GRI]
+            a_r[p] += h[_GRP]
             a_im[i] += h[_GMI]
             a_im[p] += h[_GMP]
             a_ii[i] += h[_GII]
@@ -385,24 +385,23 @@ def _run(args, rets, like):
     nb, n_p, n_col, n_wall = sizes(args)
     cn, cw = n_col * n_p, n_wall * n_p
     pc, pw, pv, pc3, pw3 = (n_col, n_p), (n_wall, n_p), (n_p, 2), (n_col, n_p, 2), (n_wall, n_p, 2)
-    lengths = (2 * n_p, n_p, cn, cn, cw, cw, 2 * cn, cn, cn, cn, cn, cn, cn, cn, cn, cn,
-               2 * cw, cw, cw, cw, cw, cw, cw, cw, cw, n_p, n_p, 1, 1)
+    lengths = (2 * n_p, n_p, cn, cn, cw, cw, 2 * cn, cn, n_p, cn, cn, cn, cn, cn, cn,
+               2 * cw, cw, cw, cw, cw, cw, cw, cw, n_p, n_p, 1, 1)
     for b in range(nb):
         o = [member(rets, m, b, lengths[m], like) for m in range(N_VJP_RETS)]
         adjoint(member(args, 0, b, 2 * n_p, like).reshape(pv), member(args, 1, b, n_p, like),
                 member(args, 2, b, cn, like).reshape(pc), member(args, 3, b, cn, like).reshape(pc),
                 member(args, 4, b, cw, like).reshape(pw), member(args, 5, b, cw, like).reshape(pw),
                 *operands(args, b, like, n_p, n_col, n_wall),
-                member(args, 38, b, 2 * n_p, like).reshape(pv), member(args, 39, b, n_p, like),
-                member(args, 40, b, 2 * n_p, like).reshape(pv), member(args, 41, b, cn, like).reshape(pc),
-                member(args, 42, b, cn, like).reshape(pc), member(args, 43, b, cw, like).reshape(pw),
-                member(args, 44, b, cw, like).reshape(pw),
+                member(args, 36, b, 2 * n_p, like).reshape(pv), member(args, 37, b, n_p, like),
+                member(args, 38, b, 2 * n_p, like).reshape(pv), member(args, 39, b, cn, like).reshape(pc),
+                member(args, 40, b, cn, like).reshape(pc), member(args, 41, b, cw, like).reshape(pw),
+                member(args, 42, b, cw, like).reshape(pw),
                 o[0].reshape(pv), o[1], o[2].reshape(pc), o[3].reshape(pc), o[4].reshape(pw), o[5].reshape(pw),
-                o[6].reshape(pc3), o[7].reshape(pc), o[8].reshape(pc), o[9].reshape(pc), o[10].reshape(pc),
-                o[11].reshape(pc), o[12].reshape(pc), o[13].reshape(pc), o[14].reshape(pc), o[15].reshape(pc),
-                o[16].reshape(pw3), o[17].reshape(pw), o[18].reshape(pw), o[19].reshape(pw), o[20].reshape(pw),
-                o[21].reshape(pw), o[22].reshape(pw), o[23].reshape(pw), o[24].reshape(pw), o[25], o[26],
-                o[27], o[28])
+                o[6].reshape(pc3), o[7].reshape(pc), o[8], o[9].reshape(pc), o[10].reshape(pc),
+                o[11].reshape(pc), o[12].reshape(pc), o[13].reshape(pc), o[14].reshape(pc),
+                o[15].reshape(pw3), o[16].reshape(pw), o[17].reshape(pw), o[18].reshape(pw), o[19].reshape(pw),
+                o[20].reshape(pw), o[21].reshape(pw), o[22].reshape(pw), o[23], o[24], o[25], o[26])
 
 
 @njit(cache=True)

@@ -13,7 +13,7 @@ from numba.core.extending import intrinsic
 
 __all__ = ["solve", "operands", "frame_buffers", "make_handler", "N_ARGS", "N_RETS", "N_CONSTS"]
 
-N_ARGS, N_RETS, N_CONSTS = 38, 10, 9
+N_ARGS, N_RETS, N_CONSTS = 36, 10, 9
 """The FFI call's operands and results, in the order of ``_native.operands``, and the
 constants (0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
 
@@ -64,14 +64,13 @@ def wake(i, moved, live, order, n_live, n_end, slot_of):
             n_live[c] += 1
 
 @njit(cache=True, error_model="numpy")
-def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, r_own, r_other, inv_mn, inv_mt, tn, tt,
-          impact, tau, un0, w_valid, w_near, w_n, w_gap, w_r, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
+          tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
           inv_m, inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept, record):
     """One member.  ``vel``, ``omg``, ``pn``, ``pt``, ``wpn``, ``wpt`` hold the start
     values and are updated in place; ``vs`` (zeros) receives the split velocity.
-    ``r_own``, ``r_other``: a pair slot's radii (its particle's, its partner's), ``w_r``
-    a wall slot's, for the spin terms.  With ``record`` every contact update is logged
-    for the reverse sweeps (``_adjoint``), which get the listing and the log returned.
+    With ``record`` every contact update is logged for the reverse sweeps (``_adjoint``),
+    which get the listing and the log returned.
     ``consts`` (``N_CONSTS``) are in the arrays' dtype, so that every
     operation stays in that precision, in the order of ``_solver._pass``, except that the
     pairs' and the correction's divisions by W_n, W_t and dt are multiplications by
@@ -127,7 +126,7 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, r_own, r
             r[NX], r[NY], r[IMN], r[IMT] = n[c, i, 0], n[c, i, 1], inv_mn[c, i], inv_mt[c, i]
             r[TN], r[TT], r[GAP], r[UN0] = tn[c, i], tt[c, i], gap[c, i], un0[c, i]
             r[TOI] = (half_dt - tau[c, i]) if impact[c, i] != 0 else zero
-            r[RI], r[RP], r[MI], r[MP] = r_own[c, i], r_other[c, i], inv_m[i], inv_m[p]
+            r[RI], r[RP], r[MI], r[MP] = radius[i], radius[p], inv_m[i], inv_m[p]
             r[II], r[IP], r[PN], r[PT], r[Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
             r[MN], r[MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
     # A candidate of the overlap correction alone whose two particles still have their
@@ -187,7 +186,7 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, r_own, r
             pn_new = max(p_n + (w_tn[j, i] - un) / imn, zero)
             pt_new = p_t
             if friction:
-                ut = (vel[i, 0] * -ny + vel[i, 1] * nx) - w_r[j, i] * omg[i]
+                ut = (vel[i, 0] * -ny + vel[i, 1] * nx) - radius[i] * omg[i]
                 bound = mu_w * pn_new
                 pt_new = min(max(p_t + (w_tt[j, i] - ut) / w_inv_mt[j, i], -bound), bound)
                 if w_valid[j, i] == 0:
@@ -210,7 +209,7 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, r_own, r
                 dpt = pt_new - p_t
                 r = max(r, abs(dpt) * w_inv_mt[j, i])
                 ix, iy = ix + dpt * -ny, iy + dpt * nx
-                omg[i] = omg[i] - w_r[j, i] * dpt * inv_i[i]
+                omg[i] = omg[i] - radius[i] * dpt * inv_i[i]
                 wpt[j, i] = pt_new
             vel[i, 0] = vel[i, 0] + inv_m[i] * ix
             vel[i, 1] = vel[i, 1] + inv_m[i] * iy
@@ -333,21 +332,21 @@ def sizes(args):
 
 @njit(cache=True)
 def operands(args, b, like, n_p, n_col, n_wall):
-    """Member b's operands 6..37 of the call (the slots, inverse masses, mu, constants),
-    shaped as ``solve`` takes them."""
+    """Member b's operands 6..35 of the call (the slots, radii, inverse masses, mu,
+    constants), shaped as ``solve`` takes them."""
     cn, cw = n_col * n_p, n_wall * n_p
     pc, pw, pc3, pw3 = (n_col, n_p), (n_wall, n_p), (n_col, n_p, 2), (n_wall, n_p, 2)
-    f = [member(args, k, b, cn, like).reshape(pc) for k in (10, 11, 12, 13, 14, 15, 16, 18, 19)]
-    fw = [member(args, k, b, cw, like).reshape(pw) for k in (23, 24, 25, 26, 27, 28, 30, 31)]
-    u = [member(args, k, b, cn, U8).reshape(pc) for k in (7, 8, 17)]
-    uw = [member(args, k, b, cw, U8).reshape(pw) for k in (20, 21, 29)]
-    ints = member(args, 37, b, 2, I32)
+    f = [member(args, k, b, cn, like).reshape(pc) for k in (10, 12, 13, 14, 15, 17, 18)]
+    fw = [member(args, k, b, cw, like).reshape(pw) for k in (22, 23, 24, 25, 26, 28, 29)]
+    u = [member(args, k, b, cn, U8).reshape(pc) for k in (7, 8, 16)]
+    uw = [member(args, k, b, cw, U8).reshape(pw) for k in (19, 20, 27)]
+    ints = member(args, 35, b, 2, I32)
     return (member(args, 6, b, cn, I32).reshape(pc), u[0], u[1], member(args, 9, b, 2 * cn, like).reshape(pc3),
-            f[0], f[1], f[2], f[3], f[4], f[5], f[6], u[2], f[7], f[8],
-            uw[0], uw[1], member(args, 22, b, 2 * cw, like).reshape(pw3), fw[0], fw[1], fw[2], fw[3], fw[4], fw[5],
-            uw[2], fw[6], fw[7],
-            member(args, 32, b, n_p, like), member(args, 33, b, n_p, like), member(args, 34, b, 1, like)[0],
-            member(args, 35, b, 1, like)[0], member(args, 36, b, N_CONSTS, like), ints[0], ints[1] != 0)
+            f[0], member(args, 11, b, n_p, like), f[1], f[2], f[3], f[4], u[2], f[5], f[6],
+            uw[0], uw[1], member(args, 21, b, 2 * cw, like).reshape(pw3), fw[0], fw[1], fw[2], fw[3], fw[4],
+            uw[2], fw[5], fw[6],
+            member(args, 30, b, n_p, like), member(args, 31, b, n_p, like), member(args, 32, b, 1, like)[0],
+            member(args, 33, b, 1, like)[0], member(args, 34, b, N_CONSTS, like), ints[0], ints[1] != 0)
 
 
 @njit(cache=True)

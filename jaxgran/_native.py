@@ -122,8 +122,8 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
     else:
         walls_, w_pn, w_pt = walls, wall_pn, wall_pt
     c, w = pairs, walls_
-    floats = (vel, omg, pn, pt, w_pn, w_pt, c.n, c.gap, c.r, c.r_other, c.inv_mn, c.inv_mt, c.target_n, c.target_t,
-              c.tau, c.un0, w.n, w.gap, w.r, w.inv_mn, w.inv_mt, w.target_n, w.target_t, w.tau, w.un0,
+    floats = (vel, omg, pn, pt, w_pn, w_pt, c.n, c.gap, radius, c.inv_mn, c.inv_mt, c.target_n, c.target_t, c.tau,
+              c.un0, w.n, w.gap, w.inv_mn, w.inv_mt, w.target_n, w.target_t, w.tau, w.un0,
               inv_m, inv_m / (q * radius * radius), params.mu, params.mu_wall)
     floats = tuple(jnp.asarray(a, dtype) for a in floats)
     flag = lambda a: a if a.dtype == jnp.bool_ else a.astype(jnp.bool_)   # PRED: one byte, read as uint8
@@ -139,16 +139,16 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
 def _ffi_operands(floats, others, static):
     """The call's operands in ``_loop``'s order, with the constants (``N_CONSTS``) and
     (sweeps, friction) broadcast over any leading batch axes of the velocities."""
-    (vel, omg, pn, pt, w_pn, w_pt, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, tau, un0, w_n, w_gap, w_r, w_inv_mn,
-     w_inv_mt, w_tn, w_tt, w_tau, w_un0, inv_m, inv_i, mu, mu_w) = floats
+    (vel, omg, pn, pt, w_pn, w_pt, n, gap, radius, inv_mn, inv_mt, tn, tt, tau, un0, w_n, w_gap, w_inv_mn, w_inv_mt,
+     w_tn, w_tt, w_tau, w_un0, inv_m, inv_i, mu, mu_w) = floats
     partner, valid, near, impact, w_valid, w_near, w_impact = others
     sweeps, tol, friction, relax, dt = static
     lead = vel.shape[:-2]
     consts = jnp.broadcast_to(jnp.array([0.0, 0.5 * dt, dt, relax, tol, np.inf, 1 / dt, 0.5, 1.0], vel.dtype),
                               lead + (9,))
     ints = jnp.broadcast_to(jnp.array([sweeps, int(friction)], jnp.int32), lead + (2,))
-    return (vel, omg, pn, pt, w_pn, w_pt, partner, valid, near, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, impact,
-            tau, un0, w_valid, w_near, w_n, w_gap, w_r, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+    return (vel, omg, pn, pt, w_pn, w_pt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau,
+            un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
             inv_m, inv_i, mu, mu_w, consts, ints)
 
 
@@ -179,18 +179,24 @@ def _kernel_jvp(static, primals, tangents):
 # the reverse sweeps of ``_adjoint`` (reverse mode).  ``lead``: leading batch axes.
 _tangent_p = jax.extend.core.Primitive("jaxgran_gauss_seidel_tangent")
 _tangent_p.multiple_results = True
-_N_FLOATS, _N_OTHERS = 29, 7
+_N_FLOATS, _N_OTHERS = 27, 7
 
 
 def _reference(floats, others, static):
     """The vectorised passes on the loop's operands: (vel, omega, v_split, pn, pt, wall_pn, wall_pt)."""
-    (vel, omg, pn, pt, w_pn, w_pt, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, tau, un0, w_n, w_gap, w_r, w_inv_mn,
-     w_inv_mt, w_tn, w_tt, w_tau, w_un0, inv_m, inv_i, mu, mu_w) = floats
+    (vel, omg, pn, pt, w_pn, w_pt, n, gap, radius, inv_mn, inv_mt, tn, tt, tau, un0, w_n, w_gap, w_inv_mn, w_inv_mt,
+     w_tn, w_tt, w_tau, w_un0, inv_m, inv_i, mu, mu_w) = floats
     partner, valid, near, impact, w_valid, w_near, w_impact = others
     sweeps, tol, friction, relax, dt = static
+    # a slot's radii as ``_solver.pair_contacts`` makes them (an empty slot's partner is itself)
+    n_p = radius.shape[0]
+    own = jnp.arange(n_p, dtype=jnp.int32)[None, :]
+    r = jnp.broadcast_to(radius, gap.shape)
+    r_other = radius[jnp.where(partner < n_p, partner, own)]
     pairs = Contacts(partner, valid, near, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, impact, tau, un0)
     walls = None
     if w_gap.shape[0]:
+        w_r = jnp.broadcast_to(radius, w_gap.shape)
         walls = Contacts(jnp.zeros(w_gap.shape, jnp.int32), w_valid, w_near, w_n, w_gap, w_r, jnp.zeros_like(w_r),
                          w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0)
     sol = passes(vel, omg, pairs, walls, (pn, pt, w_pn, w_pt), mu, mu_w, inv_m, inv_i, sweeps, tol, friction, relax,

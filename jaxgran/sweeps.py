@@ -402,10 +402,9 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     sub-steps for very fast particles: their neighbour skin grows instead.
     batching: ``"vmap"`` vectorises the members; ``"map"`` runs them one after
       another inside the same compiled program (``jax.lax.map``), each device its
-      own share (``jax.shard_map``); ``"auto"``: map on CPU devices, where a
-      vmapped batch of the paper's pile measured 0.27-0.39x the throughput of a
-      loop (docs/sweeps.md) while map runs at the loop's on each device, and vmap
-      on accelerators.
+      own share (``jax.shard_map``, also for vmap); ``"auto"``: map on CPU
+      devices, where both run at about the loop's speed per device on the paper's
+      pile and map keeps less memory (docs/sweeps.md), and vmap on accelerators.
     The batch axis is sharded over ``devices`` (None: every device,
     ``jax.devices()``) by ``jax.sharding.NamedSharding`` on a one-axis mesh
     ("batch", ``AxisType.Auto``), B padded to a multiple of the device count
