@@ -35,6 +35,23 @@ def _w(a, b, zero, half, one):
     return one if a > b else (zero if a < b else half)
 
 
+@njit(inline="always")
+def _clip_back(a_out, big_b, m1, bound, zero, half, one):
+    """(a_B, a_bound): the cotangents of B and of the bound from a_out, that of
+    min(max(B, -bound), bound) (``jnp.clip``; m1 = max(B, -bound))."""
+    w1 = _w(bound, m1, zero, half, one)
+    w2 = _w(big_b, -bound, zero, half, one)
+    am1 = a_out * w1
+    return am1 * w2, a_out * (one - w1) - am1 * (one - w2)
+
+
+@njit(inline="always")
+def _split_back(a_split, big_g, relax, inv_dt, zero, half, one):
+    """The cotangent of the predicted end gap G from that of the correction's target
+    -(max(G, 0) + relax min(G, 0)) / dt."""
+    return -a_split * inv_dt * (_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one))
+
+
 @njit(cache=True, error_model="numpy")
 def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
             tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
@@ -152,7 +169,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_vs[p, 1] -= asn * ny
             h[_GX] += asn * dsx
             h[_GY] += asn * dsy
-            a_g = -asplit * inv_dt * (_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one))
+            a_g = _split_back(asplit, big_g, relax, inv_dt, zero, half, one)
             h[_GGAP] += a_g
             h[_GUN0] += half_dt * a_g
             aun = half_dt * a_g
@@ -163,14 +180,8 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             apn_in = -adpn
             advx = advy = zero
             if friction:                     # pt_new = min(max(B, -bound), bound)
-                apt_new = apt[s] + adpt
+                ab_, ab = _clip_back(apt[s] + adpt, big_b, m1, bound, zero, half, one)
                 apt_in = -adpt
-                w1 = _w(bound, m1, zero, half, one)
-                am1 = apt_new * w1
-                ab = apt_new * (one - w1)
-                w2 = _w(big_b, -bound, zero, half, one)
-                ab_ = am1 * w2
-                ab -= am1 * (one - w2)
                 amu += ab * pn_new
                 apn_new += ab * mu
                 apt_in += ab_
@@ -229,7 +240,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_vs[p, 1] -= asn * ny
             h[0] += asn * dsx
             h[1] += asn * dsy
-            a_g = -asplit * inv_dt * (_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one))
+            a_g = _split_back(asplit, big_g, relax, inv_dt, zero, half, one)
             h[2] += a_g
             h[3] += half_dt * a_g
             aun = half_dt * a_g
@@ -292,7 +303,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_vs[i, 1] += asn * ny
             gx += asn * vsx
             gy += asn * vsy
-            a_g = -asplit * inv_dt * (_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one))
+            a_g = _split_back(asplit, big_g, relax, inv_dt, zero, half, one)
             a_wgap[j, i] += a_g
             a_wun0[j, i] += half_dt * a_g
             aun = half_dt * a_g
@@ -304,14 +315,8 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             apn_in = -adpn
             avx = avy = zero
             if friction:
-                apt_new = (a_wpt[j, i] + adpt) if ok else zero
+                ab_, ab = _clip_back((a_wpt[j, i] + adpt) if ok else zero, big_b, m1, bound, zero, half, one)
                 apt_in = -adpt
-                w1 = _w(bound, m1, zero, half, one)
-                am1 = apt_new * w1
-                ab = apt_new * (one - w1)
-                w2 = _w(big_b, -bound, zero, half, one)
-                ab_ = am1 * w2
-                ab -= am1 * (one - w2)
                 amuw += ab * pn_new
                 apn_new += ab * mu_w
                 apt_in += ab_
@@ -414,7 +419,8 @@ def _handle(frame, like):
 
 def make_handler(dtype):
     """The XLA_FFI_Handler of the reverse sweeps for arrays of ``dtype``, compiled on the
-    first gradient in that precision (numba caches it)."""
+    first gradient in that precision (numba caches it; one function per precision, as in
+    ``_loop``: numba caches no closure)."""
     if dtype == "float32":
         @cfunc(SIGNATURE, cache=True)
         def vjp_float32(frame):

@@ -1,8 +1,8 @@
 """Reverse mode through the compiled sweep loop (``jaxgran._adjoint``): the reverse sweeps
 are the transpose of the sweeps' tangent map, so a gradient through ``kernel="numba"``
 equals the one through the vectorised passes (``kernel="xla"``) to round-off, on the
-paper's pile with walls and friction, without friction, in float64, under ``vmap``, and
-matches the closed form of a collision."""
+paper's pile with walls and friction, under ``vmap``, and matches the closed form of a
+collision; the slow job adds float64, no friction, and the transpose of forward mode."""
 
 import dataclasses
 import functools
@@ -121,6 +121,7 @@ def test_reverse_sweeps_equal_reverse_mode_in_float64(x64):
     assert_gradients_agree(grads["numba"], grads["xla"], scene, state, rel=1e-10)
 
 
+@pytest.mark.slow
 def test_reverse_sweeps_are_the_transpose_of_the_forward_tangents():
     # <c, J t> by forward mode (the vectorised passes' JVP) = <J^T c, t> by the reverse sweeps
     scene, _, state = released_pile()
