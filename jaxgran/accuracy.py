@@ -14,8 +14,8 @@ and ``accelerate`` (sweep counts with acceleration on).  Each point runs
   its weight (frictionless side walls, so the floor carries all of it); an
   elastic frictionless pile of 200 in a closed box keeping its energy (error
   |E(T) - E(0)| / E_kin(0)); the bouncing ball's d(height at 60 ms)/d(drop height)
-  through ``jax.grad`` of ``rollout`` (NaN where tol > 0: no reverse mode through the
-  early exit).  Error: relative, dimensionless.
+  through ``jax.grad`` of ``rollout`` (NaN where reverse mode cannot pass tol > 0: the
+  vectorised sweeps' early exit, ``Solver(kernel="xla")``).  Error: relative, dimensionless.
 - the paper's falling pile (``scenes.falling_pile(preset)``, relaxed piles of
   several seeds, bottom removed at t = 0) against the event-driven engine on the
   same piles, through ``jaxgran.paper.compare`` (the distances ``jaxgran
@@ -260,7 +260,7 @@ def _ball_grad():
         t0 = time.perf_counter()
         try:
             exe = jax.jit(jax.grad(height)).lower(h).compile()
-        except Exception:      # tol > 0: the sweeps are a while_loop, which reverse mode cannot take
+        except Exception:      # tol > 0 with kernel "xla": a while_loop, which reverse mode cannot take
             return dict(error=math.nan, wall_s=math.nan, compile_s=math.nan, mean_sweeps=math.nan,
                         max_overlap_d=math.nan)
         compile_s = time.perf_counter() - t0

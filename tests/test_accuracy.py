@@ -251,10 +251,13 @@ def test_the_readme_presets_table_is_the_one_the_charts_give():
 
 
 @pytest.mark.slow
-def test_the_bouncing_balls_gradient_matches_the_closed_form_and_tol_gives_none():
+def test_the_bouncing_balls_gradient_matches_the_closed_form_also_with_tol_but_not_through_xla():
     # d y(60 ms) / d h0 = ((1 + eps)(T - t1) - eps t1) / t1 = -0.208 for one bounce
     assert accuracy.case_error("ball_grad", jg.Solver(dt=1e-4, sweeps=20))["error"] < 1e-4
-    assert math.isnan(accuracy.case_error("ball_grad", jg.Solver(dt=1e-4, sweeps=20, tol=1e-4))["error"])
+    # the reverse sweeps replay the sweeps tol left; the vectorised sweeps' while_loop cannot be reversed
+    assert accuracy.case_error("ball_grad", jg.Solver(dt=1e-4, sweeps=20, tol=1e-4))["error"] < 1e-4
+    xla = jg.Solver(dt=1e-4, sweeps=20, tol=1e-4, kernel="xla")
+    assert math.isnan(accuracy.case_error("ball_grad", xla)["error"])
 
 
 def _fake_run(out, knob, values, meta, wall, null=None):
