@@ -29,7 +29,7 @@ def test_oblique_spinning_pair_gets_the_outcome_of_collision(x64):
     params = jg.Params(eps=0.9, mu=0.5, beta0=0.2)
     t_end = 1e-4
     fin, _ = jg.simulate(scene, params, jg.State(jnp.array(x), jnp.array(v), jnp.array(w)),
-                         jg.Solver(dt=1e-6, sweeps=4), t_end)
+                         jg.Solver(dt=1e-6, sweeps=4, kernel="xla"), t_end)   # float64: docs/testing.md
     # exact contact instant and normal of the straight-line approach
     d0, u, reach = x[0] - x[1], v[0] - v[1], 1.7 * R
     a, b, c = u @ u, 2 * d0 @ u, d0 @ d0 - reach ** 2

@@ -75,6 +75,7 @@ def test_numba_kernel_equals_the_vectorised_passes_without_friction():
     assert not np.any(np.asarray(b.impulses[1]))
 
 
+@pytest.mark.slow
 def test_numba_kernel_equals_the_vectorised_passes_in_float64(x64):
     scene, params, state = falling_pile("b", n=200, relaxed=False)
     solver = XLA.replace(sweeps=10)
