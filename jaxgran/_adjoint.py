@@ -36,6 +36,15 @@ def _w(a, b, zero, half, one):
 
 
 @njit(inline="always")
+def _opposite(a, i, p, x, y):
+    """Adds (x, y) to row i of ``a`` and takes it from row p: a pair's two ends."""
+    a[i, 0] += x
+    a[i, 1] += y
+    a[p, 0] -= x
+    a[p, 1] -= y
+
+
+@njit(inline="always")
 def _clip_back(a_out, big_b, m1, bound, zero, half, one):
     """(a_B, a_bound): the cotangents of B and of the bound from a_out, that of
     min(max(B, -bound), bound) (``jnp.clip``; m1 = max(B, -bound))."""
@@ -163,10 +172,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             aq_in = a_q - adq
             asplit, asn = a_q * mn, -a_q * mn
             h[_GMN] += a_q * (split - sn)
-            a_vs[i, 0] += asn * nx
-            a_vs[i, 1] += asn * ny
-            a_vs[p, 0] -= asn * nx
-            a_vs[p, 1] -= asn * ny
+            _opposite(a_vs, i, p, asn * nx, asn * ny)
             h[_GX] += asn * dsx
             h[_GY] += asn * dsy
             a_g = _split_back(asplit, big_g, relax, inv_dt, zero, half, one)
@@ -205,10 +211,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             advy += aun * ny
             h[_GX] += aun * dvx
             h[_GY] += aun * dvy
-            a_vel[i, 0] += advx
-            a_vel[i, 1] += advy
-            a_vel[p, 0] -= advx
-            a_vel[p, 1] -= advy
+            _opposite(a_vel, i, p, advx, advy)
             aq[s] = aq_in
         elif kind == 2:
             i, p = io[s, 0], io[s, 1]
@@ -234,20 +237,14 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             aqo[s] = a_q - adq
             asplit, asn = a_q * mn, -a_q * mn
             h[4] += a_q * (split - sn)
-            a_vs[i, 0] += asn * nx
-            a_vs[i, 1] += asn * ny
-            a_vs[p, 0] -= asn * nx
-            a_vs[p, 1] -= asn * ny
+            _opposite(a_vs, i, p, asn * nx, asn * ny)
             h[0] += asn * dsx
             h[1] += asn * dsy
             a_g = _split_back(asplit, big_g, relax, inv_dt, zero, half, one)
             h[2] += a_g
             h[3] += half_dt * a_g
             aun = half_dt * a_g
-            a_vel[i, 0] += aun * nx
-            a_vel[i, 1] += aun * ny
-            a_vel[p, 0] -= aun * nx
-            a_vel[p, 1] -= aun * ny
+            _opposite(a_vel, i, p, aun * nx, aun * ny)
             h[0] += aun * dvx
             h[1] += aun * dvy
         else:

@@ -14,7 +14,7 @@ from numba.core.extending import intrinsic
 __all__ = ["solve", "operands", "frame_buffers", "make_handler", "N_ARGS", "N_RETS", "N_CONSTS"]
 
 N_ARGS, N_RETS, N_CONSTS = 36, 10, 9
-"""The FFI call's operands and results, in the order of ``_native.operands``, and the
+"""The FFI call's operands and results, in the order of ``_native._ffi_operands``, and the
 constants (0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
 
 

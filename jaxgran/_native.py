@@ -39,8 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.interpreters import ad, batching, mlir
 
-from ._law import inv_mass
-from ._solver import Contacts, Solution, passes
+from ._solver import Contacts, Solution, inverse_masses, passes
 
 __all__ = ["gauss_seidel", "kernel_for"]
 
@@ -111,7 +110,7 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
     arguments and ``Solution`` (``swept``: the particles with a listed contact)."""
     dtype = vel.dtype
     n_p = vel.shape[0]
-    inv_m = inv_mass(mass)
+    inv_m, inv_i = inverse_masses(mass, radius, q)
     pn, pt, wall_pn, wall_pt = warm
     if walls is None:
         none = jnp.zeros((0, n_p), dtype)
@@ -124,7 +123,7 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
     c, w = pairs, walls_
     floats = (vel, omg, pn, pt, w_pn, w_pt, c.n, c.gap, radius, c.inv_mn, c.inv_mt, c.target_n, c.target_t, c.tau,
               c.un0, w.n, w.gap, w.inv_mn, w.inv_mt, w.target_n, w.target_t, w.tau, w.un0,
-              inv_m, inv_m / (q * radius * radius), params.mu, params.mu_wall)
+              inv_m, inv_i, params.mu, params.mu_wall)
     floats = tuple(jnp.asarray(a, dtype) for a in floats)
     flag = lambda a: a if a.dtype == jnp.bool_ else a.astype(jnp.bool_)   # PRED: one byte, read as uint8
     others = (c.partner.astype(jnp.int32), flag(c.valid), flag(c.near), flag(c.impact), flag(w.valid), flag(w.near),
@@ -223,8 +222,7 @@ def _tangent_abstract(*ops, static, lead):
 def _tangent_transpose(cts, *ops, static, lead):
     floats, others = ops[:_N_FLOATS], ops[_N_FLOATS:_N_FLOATS + _N_OTHERS]
     vel, omg, pn, pt, w_pn, w_pt = floats[:6]
-    cts = [jnp.zeros(a.shape, a.dtype) if type(ct) is ad.Zero else ct
-           for ct, a in zip(cts, (vel, omg, vel, pn, pt, w_pn, w_pt))]
+    cts = [ad.instantiate_zeros(ct) for ct in cts]
     out = tuple(jax.ShapeDtypeStruct(f.shape, f.dtype) for f in floats)
     grads = jax.ffi.ffi_call(_vjp_target(vel.dtype), out, vmap_method="broadcast_all")(
         *_ffi_operands(floats, others, static), *cts)

@@ -49,7 +49,7 @@ import jax.numpy as jnp
 
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
-__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "passes", "slot_impulse", "split_target",
+__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "passes", "inverse_masses", "slot_impulse", "split_target",
            "WALL_NORMALS",
            "compensated", "two_sum"]
 
@@ -306,9 +306,14 @@ def gauss_seidel(vel, omg, pairs: Contacts, walls: Contacts | None, warm, params
     projected back onto the cone; the last sweep (the cap, or the first below
     ``tol``) is plain.  Returns a ``Solution``.
     """
-    inv_m = inv_mass(mass)
-    return passes(vel, omg, pairs, walls, warm, params.mu, params.mu_wall, inv_m, inv_m / (q * radius * radius),
+    return passes(vel, omg, pairs, walls, warm, params.mu, params.mu_wall, *inverse_masses(mass, radius, q),
                   sweeps, tol, friction, relax, dt, accelerate)
+
+
+def inverse_masses(mass, radius, q):
+    """(1/m, 1/I) of the particles, 1/kg and 1/(kg m^2), I = q m r^2 (1/inf = 0 for walls)."""
+    inv_m = inv_mass(mass)
+    return inv_m, inv_m / (q * radius * radius)
 
 
 def passes(vel, omg, pairs: Contacts, walls: Contacts | None, warm, mu, mu_wall, inv_m, inv_i, sweeps, tol, friction,
