@@ -213,6 +213,17 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             h[_GY] += aun * dvy
             _opposite(a_vel, i, p, advx, advy)
             aq[s] = aq_in
+        elif kind == 3:
+            # a waiting pair's first visit: P_n, P_t = 0 -> 0 with zero slope, so only its
+            # warm start's impulse, taken back by the update (dpn = -P_n, dpt = -P_t), has one
+            i, p = iv[s, 0], iv[s, 1]
+            r = fv[s]
+            nx, ny, mi, mp = r[NX], r[NY], r[MI], r[MP]
+            aix, aiy = mi * a_vel[i, 0] - mp * a_vel[p, 0], mi * a_vel[i, 1] - mp * a_vel[p, 1]
+            apn[s] = -(aix * nx + aiy * ny)
+            if friction:
+                apt[s] = r[RI] * r[II] * a_omg[i] + r[RP] * r[IP] * a_omg[p] - (-aix * ny + aiy * nx)
+            aq[s] = zero
         elif kind == 2:
             i, p = io[s, 0], io[s, 1]
             r = fo[s]

@@ -53,15 +53,17 @@ NV = 20
 
 
 @njit(inline="always")
-def wake(i, moved, live, order, n_live, n_end, slot_of):
-    """Particle i has moved: its waiting candidates join their colours' live lists."""
+def wake(i, moved, live, order, n_live, start, slot_of, mv):
+    """Particle i has moved: its waiting slots join their colours' live lists (ids below
+    ``mv``: the velocity solve's, list 0; the others: the correction's alone, list 1)."""
     moved[i] = 1
     for c in range(slot_of.shape[0]):
         s = slot_of[c, i]
         if s >= 0 and live[s] == 0:
             live[s] = 1
-            order[n_end[c] + n_live[c]] = s
-            n_live[c] += 1
+            kind = 0 if s < mv else 1
+            order[start[kind, c] + n_live[kind, c]] = s
+            n_live[kind, c] += 1
 
 @njit(cache=True, error_model="numpy")
 def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
@@ -129,39 +131,66 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             r[RI], r[RP], r[MI], r[MP] = radius[i], radius[p], inv_m[i], inv_m[p]
             r[II], r[IP], r[PN], r[PT], r[Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
             r[MN], r[MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
-    # A candidate of the overlap correction alone whose two particles still have their
-    # start velocities and no split velocity has a fixed predicted gap; if that is open,
-    # its pass changes nothing (split <= 0, q stays 0), so it waits, off its colour's
-    # list of live slots, until an impulse reaches one of its particles ("moved") --
-    # exactly what the full pass would compute.  ``slot_of[c, i]``: particle i's
-    # candidate of this kind in colour c (-1: none).
+    # A slot whose two particles still have their start velocities and no split velocity
+    # waits, off its colour's list of live slots, while its update would change nothing
+    # with a zero derivative: a pair of the velocity solve without a warm start whose
+    # Signorini update is strictly negative (P_n stays 0, so P_t is clipped to 0) and
+    # whose predicted end gap is strictly open; a candidate of the overlap correction
+    # alone whose predicted gap is open.  Most listed pairs of a falling pile are such
+    # neighbours within the skin.  An impulse that reaches one of its particles
+    # ("moved") makes it live -- exactly what the full pass would compute.
+    # ``slot_of[c, i]``: particle i's slot in colour c (-1: none; ids from ``mv`` on:
+    # the correction's alone), ``order``: the live lists (``start``), ``n_live``: their lengths.
     fo = np.empty((mn, 6), vel.dtype)
     io = np.empty((mn, 2), np.int32)
     moved = np.zeros(n_p, np.uint8)
-    live = np.zeros(mn, np.uint8)
-    n_live = np.zeros(n_col, np.int32)
-    order = np.empty(mn, np.int32)
+    live = np.zeros(mv + mn, np.uint8)
+    n_live = np.zeros((2, n_col), np.int32)
+    start = np.empty((2, n_col), np.int32)
+    start[0, :] = v_end[:n_col]
+    start[1, :] = mv + n_end[:n_col]
+    order = np.empty(mv + mn, np.int32)
     slot_of = np.full((n_col, n_p), -1, np.int32)
+    for c in range(n_col):
+        for s in range(v_end[c], v_end[c + 1]):
+            i, p = iv[s, 0], iv[s, 1]
+            slot_of[c, i] = slot_of[c, p] = s
+            r = fv[s]
+            nx, ny, imn = r[NX], r[NY], r[IMN]
+            dvx, dvy = vel[i, 0] - vel[p, 0], vel[i, 1] - vel[p, 1]
+            un = dvx * nx + dvy * ny
+            idle = r[PN] == zero and r[PT] == zero and r[PN] + (r[TN] - un) * r[MN] < zero
+            if idle and friction:
+                ut = (dvx * -ny + dvy * nx) - (r[RI] * omg[i] + r[RP] * omg[p])
+                idle = r[PT] + (r[TT] - ut) * r[MT] != zero    # at B = 0 JAX's clip has a slope
+            if idle:
+                idle = (r[GAP] + half_dt * (r[UN0] + un + imn * zero)) + r[TOI] * imn * zero > zero
+            if not idle:
+                live[s] = 1
+                order[start[0, c] + n_live[0, c]] = s
+                n_live[0, c] += 1
     for c in range(n_col):
         for s in range(n_end[c], n_end[c + 1]):
             i = ln[s]
             p = partner[c, i]
             io[s, 0], io[s, 1] = i, p
             touched[i] = touched[p] = 1
-            slot_of[c, i] = slot_of[c, p] = s
+            slot_of[c, i] = slot_of[c, p] = mv + s
             nx, ny = n[c, i, 0], n[c, i, 1]
             r = fo[s]
             r[0], r[1], r[2], r[3], r[4], r[5] = nx, ny, gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
             un = (vel[i, 0] - vel[p, 0]) * nx + (vel[i, 1] - vel[p, 1]) * ny
             if gap[c, i] + half_dt * (un0[c, i] + un) < zero:
-                live[s] = 1
-                order[n_end[c] + n_live[c]] = s
-                n_live[c] += 1
+                live[mv + s] = 1
+                order[start[1, c] + n_live[1, c]] = mv + s
+                n_live[1, c] += 1
     swept = 0
     for i in range(n_p):
         swept += touched[i]
     # the log: per update, what it started from (kind 0 wall, 1 pair, 2 correction
-    # alone; its listed index), so that the reverse sweeps replay the updates backwards
+    # alone; its listed index), so that the reverse sweeps replay the updates backwards;
+    # and kind 3, a pair waiting at its first visit: its derivative is that of its warm
+    # start's impulse, which the update would have taken back (P_n, P_t = 0 -> 0)
     n_log = sweeps * (mw + mv + mn) if record else 0
     log = np.empty((n_log, 9), vel.dtype)
     log_at = np.empty((n_log, 2), np.int32)
@@ -214,11 +243,18 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             vel[i, 0] = vel[i, 0] + inv_m[i] * ix
             vel[i, 1] = vel[i, 1] + inv_m[i] * iy
             if (ix != zero or iy != zero or dq != zero) and moved[i] == 0:
-                wake(i, moved, live, order, n_live, n_end, slot_of)
+                wake(i, moved, live, order, n_live, start, slot_of, mv)
             wpn[j, i] = pn_new
             res = max(res, r)
         for c in range(n_col):
-            for s in range(v_end[c], v_end[c + 1]):
+            if record and k == 0:
+                for s in range(v_end[c], v_end[c + 1]):
+                    if live[s] == 0:
+                        log_at[e, 0], log_at[e, 1] = 3, s
+                        e += 1
+            # a colour is a matching: its updates wake no slot of its own
+            for h in range(start[0, c], start[0, c] + n_live[0, c]):
+                s = order[h]
                 i, p = iv[s, 0], iv[s, 1]
                 r = fv[s]
                 nx, ny, imn = r[NX], r[NY], r[IMN]
@@ -267,16 +303,16 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                 vel[p, 1] = vel[p, 1] + r[MP] * -iy
                 if ix != zero or iy != zero or dq != zero:
                     if moved[i] == 0:
-                        wake(i, moved, live, order, n_live, n_end, slot_of)
+                        wake(i, moved, live, order, n_live, start, slot_of, mv)
                     if moved[p] == 0:
-                        wake(p, moved, live, order, n_live, n_end, slot_of)
+                        wake(p, moved, live, order, n_live, start, slot_of, mv)
                 r[PN] = pn_new
                 res = max(res, rs)
             # candidates of the overlap correction alone: no impulse of the velocity
             # solve (dpn = 0, no impact), so gap_end reduces to the start gap moved by
             # the mean normal velocity, exactly as in ``_solver._pass``
-            for h in range(n_end[c], n_end[c] + n_live[c]):    # n_live[c] may grow meanwhile
-                s = order[h]
+            for h in range(start[1, c], start[1, c] + n_live[1, c]):
+                s = order[h] - mv
                 i, p = io[s, 0], io[s, 1]
                 r = fo[s]
                 nx, ny = r[0], r[1]
@@ -294,9 +330,9 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                             zero)
                 if q_new != q_old:
                     if moved[i] == 0:
-                        wake(i, moved, live, order, n_live, n_end, slot_of)
+                        wake(i, moved, live, order, n_live, start, slot_of, mv)
                     if moved[p] == 0:
-                        wake(p, moved, live, order, n_live, n_end, slot_of)
+                        wake(p, moved, live, order, n_live, start, slot_of, mv)
                     r[5] = q_new
                     dq = q_new - q_old
                     dqi, dqp = dq * inv_m[i], dq * inv_m[p]

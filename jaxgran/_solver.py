@@ -111,6 +111,27 @@ def _targets(un, ut, tau, impact, gap, a_n, a_t, eps, beta0, dt):
     return target_n, target_t
 
 
+@jax.custom_jvp
+def pair_ends(values, partner, is_a):
+    """(values[a], values[b]) of each pair slot, a = min and b = max of the slot's
+    particle and its partner (``partner``: (C, N), an empty slot's own index; ``is_a``:
+    the particle is a), from one gather of the partners' values.  The tangents take two
+    gathers, whose transposes XLA on CPU fuses better than the one gather's."""
+    other = values[partner]
+    own = jnp.broadcast_to(values, other.shape)
+    flip = is_a.reshape(is_a.shape + (1,) * (values.ndim - 1))
+    return jnp.where(flip, own, other), jnp.where(flip, other, own)
+
+
+@pair_ends.defjvp
+def _pair_ends_jvp(primals, tangents):
+    values, partner, is_a = primals
+    own = jnp.arange(partner.shape[-1], dtype=partner.dtype)
+    a, b = jnp.where(is_a, own, partner), jnp.where(is_a, partner, own)
+    t = tangents[0]
+    return pair_ends(values, partner, is_a), (t[a], t[b])
+
+
 def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     """Slots of the particle pairs of ``cache`` at the start of a step.
 
@@ -125,10 +146,11 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     is_a = i < p
     a, b = jnp.where(is_a, i, p), jnp.where(is_a, p, i)
     ra, rb = radius[a], radius[b]
-    d = x[a] - x[b]
+    ab = lambda values: jnp.subtract(*pair_ends(values, p, is_a))
+    d = ab(x)
     if compensated(x):
-        d = d + (cache.x_lo[a] - cache.x_lo[b])
-    vab = v[a] - v[b]
+        d = d + ab(cache.x_lo)
+    vab = ab(v)
     d2 = _dot(d, d)
     gap = _safe_norm(d, d2) - ra - rb
     reach = ra + rb
@@ -143,7 +165,8 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     inv_mn, inv_mt = inv_masses(mass[a], mass[b], q)
     t = _tangent(n)
     un = _dot(vab, n)
-    ut = _dot(vab, t) - (ra * omega[a] + rb * omega[b])
+    wa, wb = pair_ends(omega, p, is_a)
+    ut = _dot(vab, t) - (ra * wa + rb * wb)
     zero = jnp.zeros_like(gap)
     tn, tt = _targets(un, ut, tau, impact, gap, zero, zero, params.eps, params.beta0, dt)
     sgn = jnp.where(is_a, 1.0, -1.0).astype(n.dtype)

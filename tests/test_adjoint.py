@@ -97,6 +97,20 @@ def test_reverse_sweeps_equal_reverse_mode_through_the_vectorised_passes():
     assert_gradients_agree(g_numba, g_xla, scene, state, rel=1e-4)
 
 
+def test_pairs_that_wait_without_a_warm_start_have_the_vectorised_gradient():
+    # moving particles and no warm start: most listed pairs wait off the loop's lists
+    # (``_loop.solve``), their derivative only that of the warm start the update takes back
+    scene, _, state = released_pile()
+    args = list(primals(state))
+    rng = np.random.default_rng(3)
+    args[0] = args[0] + jnp.asarray(rng.normal(scale=2e-4, size=args[0].shape), args[0].dtype)
+    args[1] = args[1] + jnp.asarray(rng.normal(scale=0.3, size=args[1].shape), args[1].dtype)
+    args[7:] = [jnp.zeros_like(a) for a in args[7:]]
+    g_numba, g_xla = gradient("numba")(*args), gradient("xla")(*args)
+    assert float(jnp.max(jnp.abs(g_numba[7]))) > 0
+    assert_gradients_agree(g_numba, g_xla, scene, state, rel=1e-4)
+
+
 @pytest.mark.slow
 def test_reverse_sweeps_equal_reverse_mode_without_friction():
     # (the default job reverses a frictionless run in the collision's closed form below)
