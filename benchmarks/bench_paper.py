@@ -39,7 +39,7 @@ import jaxgran.ed  # noqa: E402
 from jaxgran import _active, _native  # noqa: E402
 from jaxgran.scenes import falling_pile  # noqa: E402
 
-from harness import setup  # noqa: E402
+from harness import best_times, setup  # noqa: E402
 
 ROWS = []
 
@@ -95,13 +95,18 @@ def fall(args):
     t_end = 0.02 if args.quick else 0.1
     scene, params, state = falling_pile("b")
     solver = jg.Solver(dt=2e-5, sweeps=20)
-    t_ed, (fin_ed, rec_ed) = timed(jg.ed.simulate, scene, params, state, t_end, record=("states",), repeat=2)
+    from jaxgran.accuracy import REFERENCE_TC
+    ed_run = lambda **kw: jg.ed.simulate(scene, params, state, t_end, record=("states",), **kw)
+    cd_run = lambda: jg.simulate(scene, params, state, solver, t_end, record=("states",), progress=False)
+    fin_ed, rec_ed = ed_run()
     v_ed = float(np.mean(np.asarray(fin_ed.v)[:, 1]))
-    # a first run compiles (and sizes the buffers); the second is timed warm
+    # a first run compiles (and sizes the buffers); then CD and ED, the default and the
+    # converged one, in interleaved rounds, so that the shared machine's load swings hit
+    # them alike (best of each)
     t0 = time.perf_counter()
-    jg.simulate(scene, params, state, solver, t_end, record=("states",))
+    fin, rec = cd_run()
     first = time.perf_counter() - t0
-    t_cd, (fin, rec) = timed(jg.simulate, scene, params, state, solver, t_end, record=("states",))
+    t_cd, t_ed, t_ref = best_times([(cd_run, ()), (ed_run, ()), (lambda: ed_run(tc=REFERENCE_TC), ())], rounds=3)
     v_cd = float(np.mean(np.asarray(fin.v)[:, 1]))
     info = rec["info"]
     row(f"fall {t_end} s, ED", f"{t_ed:.2f} s", f"v_cm {v_ed:.3f} m/s")
@@ -127,9 +132,7 @@ def fall(args):
     # docs/accuracy.md: ED's default tc = 1e-5 s moves the fall by more than a seed
     # spread), against CD at 20 sweeps and at the "paper" preset (5 sweeps, within ED's
     # spread on the chart).
-    from jaxgran.accuracy import REFERENCE_TC
-    t_ref, (fin_r, _) = timed(jg.ed.simulate, scene, params, state, t_end, tc=REFERENCE_TC,
-                              record=("states",), repeat=2)
+    fin_r, _ = ed_run(tc=REFERENCE_TC)
     row(f"fall {t_end} s, ED tc {REFERENCE_TC:.0e} s (converged; the accuracy chart's reference)",
         f"{t_ref:.2f} s", f"v_cm {float(np.mean(np.asarray(fin_r.v)[:, 1])):.3f} m/s")
     row("CD 20 sweeps / ED converged", f"{t_cd / t_ref:.1f}x", "goal <= 10x, stretch <= 3x")
@@ -191,8 +194,7 @@ def grad(args):
     g = jax.jit(jax.grad(lambda m: loss(m, n_steps, 50)))
     fwd(p0.mu_wall).block_until_ready()
     g(p0.mu_wall).block_until_ready()
-    t_f, _ = timed(fwd, p0.mu_wall, repeat=2)
-    t_g, dg = timed(g, p0.mu_wall, repeat=2)
+    t_f, t_g = best_times([(fwd, (p0.mu_wall,)), (g, (p0.mu_wall,))], rounds=5)
     row(f"grad / forward, {n_steps} steps (N = 400)", f"{t_g / t_f:.2f}x",
         f"forward {t_f:.2f} s ({jaxgran_kernel(solver)} kernel), grad {t_g:.2f} s "
         f"({'its reverse sweeps' if jaxgran_kernel(solver) == 'numba' else 'the vectorised sweeps reversed'})")

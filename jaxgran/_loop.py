@@ -252,9 +252,11 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
                     if live[s] == 0:
                         log_at[e, 0], log_at[e, 1] = 3, s
                         e += 1
-            # a colour is a matching: its updates wake no slot of its own
+            # a colour is a matching: its updates wake no slot of its own; with all its
+            # pairs live (a dense pile) the live list is the listing itself, read in order
+            every = n_live[0, c] == v_end[c + 1] - v_end[c]
             for h in range(start[0, c], start[0, c] + n_live[0, c]):
-                s = order[h]
+                s = h if every else order[h]
                 i, p = iv[s, 0], iv[s, 1]
                 r = fv[s]
                 nx, ny, imn = r[NX], r[NY], r[IMN]
