@@ -156,15 +156,15 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             i, p = iv[s, 0], iv[s, 1]
             slot_of[c, i] = slot_of[c, p] = s
             r = fv[s]
-            nx, ny, imn = r[NX], r[NY], r[IMN]
+            nx, ny = r[NX], r[NY]
             dvx, dvy = vel[i, 0] - vel[p, 0], vel[i, 1] - vel[p, 1]
             un = dvx * nx + dvy * ny
             idle = r[PN] == zero and r[PT] == zero and r[PN] + (r[TN] - un) * r[MN] < zero
             if idle and friction:
                 ut = (dvx * -ny + dvy * nx) - (r[RI] * omg[i] + r[RP] * omg[p])
                 idle = r[PT] + (r[TT] - ut) * r[MT] != zero    # at B = 0 JAX's clip has a slope
-            if idle:
-                idle = (r[GAP] + half_dt * (r[UN0] + un + imn * zero)) + r[TOI] * imn * zero > zero
+            if idle:            # the update's end gap, its impulse terms zero
+                idle = r[GAP] + half_dt * (r[UN0] + un) > zero
             if not idle:
                 live[s] = 1
                 order[start[0, c] + n_live[0, c]] = s

@@ -49,9 +49,8 @@ import jax.numpy as jnp
 
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
-__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "passes", "inverse_masses", "slot_impulse", "split_target",
-           "WALL_NORMALS",
-           "compensated", "two_sum"]
+__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "passes", "inverse_masses",
+           "slot_impulse", "split_target", "WALL_NORMALS", "compensated", "two_sum"]
 
 from ._walls import WALL_NORMALS  # noqa: E402 (inward unit normals, in the order of WALL_NAMES)
 
