@@ -42,10 +42,13 @@ opposite.  A pass over one colour updates every particle at once, with no scatte
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
@@ -110,25 +113,14 @@ def _targets(un, ut, tau, impact, gap, a_n, a_t, eps, beta0, dt):
     return target_n, target_t
 
 
-@jax.custom_jvp
 def pair_ends(values, partner, is_a):
     """(values[a], values[b]) of each pair slot, a = min and b = max of the slot's
     particle and its partner (``partner``: (C, N), an empty slot's own index; ``is_a``:
-    the particle is a), from one gather of the partners' values.  The tangents take two
-    gathers, whose transposes XLA on CPU fuses better than the one gather's."""
+    the particle is a), from one gather of the partners' values."""
     other = values[partner]
     own = jnp.broadcast_to(values, other.shape)
     flip = is_a.reshape(is_a.shape + (1,) * (values.ndim - 1))
     return jnp.where(flip, own, other), jnp.where(flip, other, own)
-
-
-@pair_ends.defjvp
-def _pair_ends_jvp(primals, tangents):
-    values, partner, is_a = primals
-    own = jnp.arange(partner.shape[-1], dtype=partner.dtype)
-    a, b = jnp.where(is_a, own, partner), jnp.where(is_a, partner, own)
-    t = tangents[0]
-    return pair_ends(values, partner, is_a), (t[a], t[b])
 
 
 def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
@@ -137,40 +129,124 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     An impact is taken at its exact time of impact tau (straight relative motion:
     both particles feel the same gravity) and with the normal at that instant,
     so that one isolated collision reproduces ``collision`` to round-off.
+    Derivatives: the tangents are taken in closed form (``_pair_slots_jvp``).
     """
+    x_lo = cache.x_lo if compensated(x) else None
+    return _pair_slots(cache.partner, x, x_lo, v, omega, radius, mass, q, params.eps, params.beta0, dt, v_rest)
+
+
+def _pair_geometry(partner, x, x_lo, v, omega, radius, mass, q, eps, beta0, dt, v_rest):
+    """(slots, parts): ``pair_contacts``' slots, and the intermediate values their tangents need."""
     n_p = x.shape[0]
     i = jnp.arange(n_p, dtype=jnp.int32)[None, :]
-    valid = near = cache.partner < n_p
-    p = jnp.where(valid, cache.partner, i)
+    valid = near = partner < n_p
+    p = jnp.where(valid, partner, i)
     is_a = i < p
     a, b = jnp.where(is_a, i, p), jnp.where(is_a, p, i)
     ra, rb = radius[a], radius[b]
     ab = lambda values: jnp.subtract(*pair_ends(values, p, is_a))
     d = ab(x)
-    if compensated(x):
-        d = d + ab(cache.x_lo)
+    if x_lo is not None:
+        d = d + ab(x_lo)
     vab = ab(v)
     d2 = _dot(d, d)
-    gap = _safe_norm(d, d2) - ra - rb
+    norm = _safe_norm(d, d2)
+    gap = norm - ra - rb
     reach = ra + rb
     u_n_lin = _dot(vab, _unit(d, d2))
-    tau = _root(d2 - reach * reach, 2 * _dot(d, vab), _dot(vab, vab))
+    quad = (d2 - reach * reach, 2 * _dot(d, vab), _dot(vab, vab))       # c, b, a of the time of impact
+    tau = _root(*quad)
     tau = jnp.where(gap <= 0, 0, tau)
     impact = valid & (u_n_lin < -v_rest) & (tau <= dt)
     valid = valid & (impact | (jnp.abs(u_n_lin) <= v_rest))
     tau = jnp.where(impact, tau, 0)
     dc = d + vab * tau[..., None]
-    n = _unit(dc, _dot(dc, dc))
+    dc2 = _dot(dc, dc)
+    n = _unit(dc, dc2)
     inv_mn, inv_mt = inv_masses(mass[a], mass[b], q)
     t = _tangent(n)
     un = _dot(vab, n)
     wa, wb = pair_ends(omega, p, is_a)
     ut = _dot(vab, t) - (ra * wa + rb * wb)
     zero = jnp.zeros_like(gap)
-    tn, tt = _targets(un, ut, tau, impact, gap, zero, zero, params.eps, params.beta0, dt)
+    tn, tt = _targets(un, ut, tau, impact, gap, zero, zero, eps, beta0, dt)
     sgn = jnp.where(is_a, 1.0, -1.0).astype(n.dtype)
-    return Contacts(p, valid, near, sgn[..., None] * n, gap, radius[i] + zero, radius[p], inv_mn, inv_mt,
-                    tn, tt, impact, tau, un)
+    slots = Contacts(p, valid, near, sgn[..., None] * n, gap, radius[i] + zero, radius[p], inv_mn, inv_mt,
+                     tn, tt, impact, tau, un)
+    parts = dict(a=a, b=b, d=d, vab=vab, d2=d2, norm=norm, quad=quad, dc2=dc2, n=n, t=t, ut=ut, ra=ra, rb=rb, sgn=sgn)
+    return slots, parts
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(10, 11))
+def _pair_slots(partner, x, x_lo, v, omega, radius, mass, q, eps, beta0, dt, v_rest):
+    return _pair_geometry(partner, x, x_lo, v, omega, radius, mass, q, eps, beta0, dt, v_rest)[0]
+
+
+def _pair_slots_jvp(dt, v_rest, primals, tangents):
+    """The slots' tangents in closed form from those of x (and x_lo), v, omega, eps and
+    beta0: the same derivative as JAX's of ``_pair_geometry`` (to round-off), from a
+    few arrays per slot.  Reverse mode stores these per step and reads them back, and
+    JAX's own linearisation stored nearly every intermediate (docs/performance.md,
+    session 16).  A tangent of radius, mass or q takes JAX's own derivative."""
+    partner, x, x_lo, v, omega, radius, mass, q, eps, beta0 = primals
+    floats, dfloats = primals[1:], tangents[1:]
+    if not all(isinstance(t, SymbolicZero) for t in dfloats[4:7]):
+        full = tuple(None if f is None else (jnp.zeros_like(f) if isinstance(t, SymbolicZero) else t)
+                     for f, t in zip(floats, dfloats))
+        return jax.jvp(lambda *f: _pair_geometry(partner, *f, dt, v_rest)[0], floats, full)
+    dense = lambda t, like: jnp.zeros_like(like) if isinstance(t, SymbolicZero) else t
+    slots, g = _pair_geometry(partner, x, x_lo, v, omega, radius, mass, q, eps, beta0, dt, v_rest)
+    ia, ib = g["a"][..., None], g["b"][..., None]
+    ends = lambda t, like: (_rows(dense(t, like), ia), _rows(dense(t, like), ib))
+    diff = lambda t, like: jnp.subtract(*ends(t, like))
+    dx, dlo, dv, dw = tangents[1:5]
+    dd = diff(dx, x) if x_lo is None else diff(dx, x) + diff(dlo, x_lo)
+    dvab = diff(dv, v)
+    dwa, dwb = ends(dw, omega)
+    d, vab, n, t, tau, gap, impact = g["d"], g["vab"], g["n"], g["t"], slots.tau, slots.gap, slots.impact
+    col = lambda a: a[..., None]
+    ok = g["d2"] > 0
+    dgap = _dot(jnp.where(col(ok), d / col(jnp.where(ok, g["norm"], 1)), 0), dd)
+    # the time of impact tau = c / q, the root of a tau^2 + b tau + c = 0 (``_root``), with
+    # dc = 2 d.dd, db = 2 (vab.dd + d.dvab), da = 2 vab.dvab: tau's tangent is G.dd + H.dvab
+    c0, b0, a0 = g["quad"]
+    disc = b0 * b0 - 4 * a0 * c0
+    pos = disc > 0
+    sq = jnp.where(pos, jnp.sqrt(jnp.where(pos, disc, 1)), 0)
+    q_root = 0.5 * (sq - b0)
+    hit = impact & (gap > 0)
+    w = jnp.where(hit, 1 / jnp.where(hit, q_root, 1), 0)
+    s = jnp.where(pos, 0.5 / jnp.where(pos, sq, 1), 0)
+    k_a, k_b, k_d = w * (2 + 4 * tau * s * a0), w * tau * (1 - 2 * s * b0), 4 * w * tau * s * c0
+    dtau = _dot(col(k_a) * d + col(k_b) * vab, dd) + _dot(col(k_b) * d + col(k_d) * vab, dvab)
+    # the unit normal at the time of impact, n = dc / |dc| with dc = d + vab tau
+    ddc = dd + dvab * col(tau) + vab * col(dtau)
+    ok2 = g["dc2"] > 0
+    inv = jnp.where(ok2, 1 / jnp.sqrt(jnp.where(ok2, g["dc2"], 1)), 0)
+    dn = col(inv) * (ddc - n * col(_dot(n, ddc)))
+    dun = _dot(dvab, n) + _dot(vab, dn)
+    dut = _dot(dvab, t) + _dot(vab, _tangent(dn)) - (g["ra"] * dwa + g["rb"] * dwb)
+    deps, dbeta0 = dense(tangents[8], eps), dense(tangents[9], beta0)
+    # d max(gap, 0) / d gap, with JAX's half at a tie
+    ramp = jnp.where(gap > 0, 1.0, jnp.where(gap == 0, 0.5, 0.0)).astype(gap.dtype)
+    dtn = jnp.where(impact, -(deps * slots.un0 + eps * dun), -ramp * dgap / dt)
+    dtt = -(dbeta0 * g["ut"] + beta0 * dut)
+    none = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)
+    zero = jnp.zeros_like(gap)
+    return slots, Contacts(none(slots.partner), none(slots.valid), none(slots.near), col(g["sgn"]) * dn, dgap,
+                           zero, zero, zero, zero, dtn, dtt, none(impact), dtau, dun)
+
+
+_pair_slots.defjvp(_pair_slots_jvp, symbolic_zeros=True)
+
+
+def _rows(values, index):
+    """values[index[..., 0]] as one ``lax.gather`` (index (C, N, 1)), so that the transposes
+    of a slot's gathers all keep the same two index arrays."""
+    dims = jax.lax.GatherDimensionNumbers(offset_dims=tuple(range(index.ndim - 1, index.ndim + values.ndim - 2)),
+                                          collapsed_slice_dims=(0,), start_index_map=(0,))
+    return jax.lax.gather(values, index, dims, (1,) + values.shape[1:],
+                          mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
 
 
 def compensated(x) -> bool:

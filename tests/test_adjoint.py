@@ -181,3 +181,47 @@ def test_the_gradient_of_a_collision_is_its_closed_form():
     eps = jnp.float32(0.5)
     np.testing.assert_allclose(float(v1(eps)), -0.5 * u, atol=1e-6)
     np.testing.assert_allclose(float(jax.jit(jax.grad(v1))(eps)), -u, rtol=1e-4)
+
+
+def _pile_slots_args(scene, state):
+    """A state of the released pile with random velocities and spins (impacts, lasting
+    contacts and separations), as ``_solver._pair_slots`` takes it."""
+    rng = np.random.default_rng(4)
+    v = state.v + jnp.asarray(rng.normal(scale=0.3, size=state.v.shape), state.v.dtype)
+    omega = state.omega + jnp.asarray(rng.normal(scale=30.0, size=state.omega.shape), state.v.dtype)
+    c = state.contacts
+    return (c.partner, state.x, c.x_lo, v, omega, scene.radius, scene.mass, scene.q,
+            jnp.float32(0.9), jnp.float32(0.3))
+
+
+def test_the_slots_closed_form_tangents_are_jaxs_derivative_of_their_expressions():
+    from jaxgran import _solver
+    scene, _, state = released_pile()
+    args = _pile_slots_args(scene, state)
+    static = (DT, 2 * 9.81 * DT)
+    rng = np.random.default_rng(5)
+    # tangents of x, x_lo, v, omega, eps and beta0 (radius, mass and q fixed)
+    tangents = tuple(jnp.asarray(rng.normal(size=np.shape(a)), jnp.float32) if k in (1, 2, 3, 4, 8, 9)
+                     else None for k, a in enumerate(args))
+
+    def along(f):
+        diff = [k for k, t in enumerate(tangents) if t is not None]
+        g = lambda *d: f(*[d[diff.index(k)] if k in diff else a for k, a in enumerate(args)], *static)
+        return jax.jit(lambda: jax.jvp(g, tuple(args[k] for k in diff), tuple(tangents[k] for k in diff)))()
+
+    mine, theirs = along(_solver._pair_slots), along(lambda *a: _solver._pair_geometry(*a)[0])
+    assert int(jnp.sum(mine[0].impact)) > 100          # the time of impact's tangent is exercised
+    for name in ("n", "gap", "target_n", "target_t", "tau", "un0"):
+        a, b = np.asarray(getattr(mine[1], name), np.float64), np.asarray(getattr(theirs[1], name), np.float64)
+        np.testing.assert_allclose(a, b, rtol=0, atol=2e-5 * np.max(np.abs(b)), err_msg=name)
+
+
+def test_a_tangent_of_the_radii_takes_the_gap_down_by_both_radii():
+    # gap = |d| - r_a - r_b: growing every radius by dr closes every pair's gap by 2 dr
+    from jaxgran import _solver
+    scene, _, state = released_pile()
+    args = _pile_slots_args(scene, state)
+    f = lambda r: _solver._pair_slots(*args[:5], r, *args[6:], DT, 2 * 9.81 * DT).gap
+    _, dgap = jax.jvp(f, (args[5],), (jnp.ones_like(args[5]),))
+    listed = np.asarray(state.contacts.partner) < scene.n
+    np.testing.assert_allclose(np.asarray(dgap)[listed], -2.0, rtol=1e-6)
