@@ -28,7 +28,7 @@ import numpy as np
 
 import jaxgran as jg  # noqa: E402 (after the path set-up above)
 from jaxgran import _native, _solver
-from jaxgran._step import advance as _step, prepare_contacts, start_velocities
+from jaxgran._step import advance as _step, free_velocities, prepare_contacts, start_velocities
 
 from harness import best_times, compiled, setup
 from problems import paper_scene
@@ -37,11 +37,12 @@ from problems import paper_scene
 def prepare(scene, params, state, solver):
     """The solver's input at the start of one step, from the step's own stages
     (``jaxgran._step.prepare_contacts`` and ``start_velocities``): (v0, w0, pairs,
-    walls, warm) with the warm start applied to v0, w0."""
+    walls, warm) with the warm start applied to v0, w0, and the free velocities (before
+    it), which the library's loop takes."""
     friction = True
     prep = prepare_contacts(scene, params, state, solver, friction)
     v0, w0 = start_velocities(scene, state, solver, friction, prep)
-    return v0, w0, prep.pairs, prep.walls, prep.warm
+    return v0, w0, prep.pairs, prep.walls, prep.warm, free_velocities(scene, state, solver)
 
 
 def contact_list(pairs, walls, warm, params):
@@ -110,7 +111,7 @@ def bench(label, n, v_rms, delta, quick):
     print(f"\n== {label}: N = {n}, a = d(1 + {delta}), v_rms = {v_rms} m/s, walls {scene.walls.present()}, dt = {solver.dt:g} s, "
           f"sweeps = {solver.sweeps}, preset (b), after 20 steps")
 
-    v0, w0, pairs, walls, warm = prepare(scene, params, state, solver)
+    v0, w0, pairs, walls, warm, v_free = prepare(scene, params, state, solver)
     n_pairs = int(jnp.sum(pairs.valid)) // 2
     n_walls = int(jnp.sum(walls.valid))
     nc = n_pairs + n_walls
@@ -131,11 +132,13 @@ def bench(label, n, v_rms, delta, quick):
     gs_args = (v0, w0, pairs, walls, warm, params, scene.mass, scene.radius)
     (gs1, c1, _), (gs20, c20, _) = compiled(gs(1), *gs_args), compiled(gs(20), *gs_args)
 
-    # --- the library's compiled loop (Solver(kernel="numba")): the same sweeps, called by XLA
+    # --- the library's compiled loop (Solver(kernel="numba")): the same sweeps, called by XLA,
+    # from the free velocities (it applies the warm start itself, and takes the impacts' shift)
     def gsk(sweeps):
         return functools.partial(_native.gauss_seidel, q=scene.q, sweeps=sweeps, tol=0.0, friction=True,
                                  relax=solver.overlap_relax, dt=solver.dt)
-    (k1, _, _), (k20, _, _) = compiled(gsk(1), *gs_args), compiled(gsk(20), *gs_args)
+    k_args = (v_free, state.omega) + gs_args[2:]
+    (k1, _, _), (k20, _, _) = compiled(gsk(1), *k_args), compiled(gsk(20), *k_args)
 
     # --- numba: sequential GS over the same contacts, same order, same targets
     cl, slots = contact_list(pairs, walls, warm, params)
@@ -149,7 +152,7 @@ def bench(label, n, v_rms, delta, quick):
     nb = (cl, v0n, w0n, inv_m, inv_i)
     t1, t20, t_step, n1, n20, tk1, tk20 = best_times(
         [(gs1, gs_args), (gs20, gs_args), (step_exe, (scene, params, state)), (run_numba, nb + (1,)),
-         (run_numba, nb + (20,)), (k1, gs_args), (k20, gs_args)], rounds=3 if quick else 7, repeats=3)
+         (run_numba, nb + (20,)), (k1, k_args), (k20, k_args)], rounds=3 if quick else 7, repeats=3)
     t_sweep, n_sweep = (t20 - t1) / 19, (n20 - n1) / 19
     print(f"\nJAX  compile: gauss_seidel {c1:.2f} s (1 sweep) / {c20:.2f} s (20), step {c_step:.2f} s")
     print(f"JAX  gauss_seidel: 1 sweep {1e3 * t1:.3f} ms, 20 sweeps {1e3 * t20:.3f} ms "

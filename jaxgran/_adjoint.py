@@ -15,14 +15,14 @@ taken as zero.
 import numpy as np
 from numba import carray, cfunc, njit
 
-from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS, NX, NY, RI, RP, SIGNATURE, TN, TOI,
+from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS, NX, NY, PN, PT, RI, RP, SIGNATURE, TN, TOI,
                     TT, UN0, frame_buffers, member, operands, pointer, sizes, solve)
 
 __all__ = ["adjoint", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
 
-N_VJP_ARGS, N_VJP_RETS = N_ARGS + 7, 27
+N_VJP_ARGS, N_VJP_RETS = N_ARGS + 8, 27
 """Operands: the forward call's, then the cotangents of its results vel, omega, v_split,
-pn, pt, wall_pn, wall_pt.  Results: the cotangents of its floating operands, in their
+pn, pt, wall_pn, wall_pt, shift.  Results: the cotangents of its floating operands, in their
 order (``floats`` in ``_native.gauss_seidel``)."""
 
 # columns of a listed pair's derivative accumulator
@@ -42,6 +42,19 @@ def _opposite(a, i, p, x, y):
     a[i, 1] += y
     a[p, 0] -= x
     a[p, 1] -= y
+
+
+@njit(inline="always")
+def _impulse_back(p_n, p_t, nx, ny, bx, by, h, apn, apt, a_pt, c, i, s, friction):
+    """From the cotangent (bx, by) of a pair's impulse P_n n + P_t t: those of P_n, P_t
+    (``apt``, or with no friction straight into the operand's ``a_pt``) and of n (``h``)."""
+    apn[s] += bx * nx + by * ny
+    if friction:
+        apt[s] += -bx * ny + by * nx
+    else:
+        a_pt[c, i] += -bx * ny + by * nx
+    h[_GX] += p_n * bx + p_t * by
+    h[_GY] += p_n * by - p_t * bx
 
 
 @njit(inline="always")
@@ -65,12 +78,12 @@ def _split_back(a_split, big_g, relax, inv_dt, zero, half, one):
 def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
             tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
             inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
-            c_vel, c_omg, c_vs, c_pn, c_pt, c_wpn, c_wpt,
+            c_vel, c_omg, c_vs, c_pn, c_pt, c_wpn, c_wpt, c_shift,
             a_vel, a_omg, a_pn, a_pt, a_wpn, a_wpt, a_n, a_gap, a_r, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0,
             a_wn, a_wgap, a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0, a_im, a_ii, a_mu, a_muw):
     """One member: from the cotangents ``c_*`` of ``solve``'s results (velocities, spins,
-    split velocities, pair and wall impulses), the cotangents ``a_*`` of its floating
-    operands, in ``solve``'s order."""
+    split velocities, pair and wall impulses, the impacts' shift), the cotangents ``a_*``
+    of its floating operands, in ``solve``'s order."""
     for a in (a_pn, a_pt, a_wpn, a_wpt, a_gap, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0, a_wgap, a_wimn, a_wimt,
               a_wtn, a_wtt, a_wtau, a_wun0):
         a[:] = 0
@@ -84,8 +97,8 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
     pn, pt, wpn, wpt = pn0.copy(), pt0.copy(), wpn0.copy(), wpt0.copy()
     res, k, swept = np.empty(1, vel0.dtype), np.empty(1, np.int32), np.empty(1, np.int32)
     fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at = solve(
-        vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt,
-        impact, tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+        vel, omg, vs, np.zeros_like(vel0), pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt,
+        tn, tt, impact, tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
         inv_m, inv_i, mu, mu_w, consts, sweeps, friction, res, k, swept, True)
     mv, mo, mw = fv.shape[0], fo.shape[0], wj.shape[0]
     dtype = vel0.dtype
@@ -114,6 +127,32 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
     ga = np.zeros((mv, 16), dtype)
     go = np.zeros((mo, 5), dtype)            # nx, ny, gap, un0, 1/W_n
     amu = amuw = zero
+    # the impacts' shift (dt/2 - tau) W (P_n n + P_t t), from the impulses the sweeps leave
+    for c in range(n_col):
+        for s in range(v_end[c], v_end[c + 1]):
+            if impact[c, iv[s, 0]] != 0:
+                i, p = iv[s, 0], iv[s, 1]
+                r, h = fv[s], ga[s]
+                bx, by = r[MI] * c_shift[i, 0] - r[MP] * c_shift[p, 0], r[MI] * c_shift[i, 1] - r[MP] * c_shift[p, 1]
+                _impulse_back(r[PN], r[PT], r[NX], r[NY], r[TOI] * bx, r[TOI] * by, h, apn, apt, a_pt, c, i, s,
+                              friction)
+                ix, iy = r[PN] * r[NX] - r[PT] * r[NY], r[PN] * r[NY] + r[PT] * r[NX]
+                h[_GTOI] += bx * ix + by * iy
+                h[_GMI] += r[TOI] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
+                h[_GMP] -= r[TOI] * (c_shift[p, 0] * ix + c_shift[p, 1] * iy)
+    for s in range(mw):
+        j, i = wj[s], wi[s]
+        if w_impact[j, i] != 0:
+            toi = half_dt - w_tau[j, i]
+            nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn[j, i], wpt[j, i]
+            bx, by = toi * inv_m[i] * c_shift[i, 0], toi * inv_m[i] * c_shift[i, 1]
+            a_wpn[j, i] += bx * nx + by * ny
+            a_wpt[j, i] += -bx * ny + by * nx
+            a_wn[j, i, 0] += p_n * bx + p_t * by
+            a_wn[j, i, 1] += p_n * by - p_t * bx
+            ix, iy = p_n * nx - p_t * ny, p_n * ny + p_t * nx
+            a_wtau[j, i] -= inv_m[i] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
+            a_im[i] += toi * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
 
     for e in range(log.shape[0] - 1, -1, -1):
         kind, s = log_at[e, 0], log_at[e, 1]
@@ -354,6 +393,39 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_wn[j, i, 1] += gy
             a_wimn[j, i] += gimn - gmn / (imn * imn)
 
+    # the warm start, applied to the free velocities before the sweeps: a_vel, a_omg are
+    # now the cotangents of the start velocities, and those of the free ones alike
+    for c in range(n_col):
+        for s in range(v_end[c], v_end[c + 1]):
+            i, p = iv[s, 0], iv[s, 1]
+            r, h = fv[s], ga[s]
+            p_n, p_t = pn0[c, i], pt0[c, i]
+            bx, by = r[MI] * a_vel[i, 0] - r[MP] * a_vel[p, 0], r[MI] * a_vel[i, 1] - r[MP] * a_vel[p, 1]
+            _impulse_back(p_n, p_t, r[NX], r[NY], bx, by, h, apn, apt, a_pt, c, i, s, friction)
+            ix, iy = p_n * r[NX] - p_t * r[NY], p_n * r[NY] + p_t * r[NX]
+            h[_GMI] += a_vel[i, 0] * ix + a_vel[i, 1] * iy
+            h[_GMP] -= a_vel[p, 0] * ix + a_vel[p, 1] * iy
+            if friction:
+                aoi, aop = a_omg[i], a_omg[p]
+                apt[s] -= r[RI] * r[II] * aoi + r[RP] * r[IP] * aop
+                h[_GRI] -= p_t * r[II] * aoi
+                h[_GII] -= r[RI] * p_t * aoi
+                h[_GRP] -= p_t * r[IP] * aop
+                h[_GIP] -= r[RP] * p_t * aop
+    for s in range(mw):
+        j, i = wj[s], wi[s]
+        nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn0[j, i], wpt0[j, i]
+        bx, by = inv_m[i] * a_vel[i, 0], inv_m[i] * a_vel[i, 1]
+        a_wpn[j, i] += bx * nx + by * ny
+        a_wpt[j, i] += -bx * ny + by * nx
+        a_wn[j, i, 0] += p_n * bx + p_t * by
+        a_wn[j, i, 1] += p_n * by - p_t * bx
+        a_im[i] += a_vel[i, 0] * (p_n * nx - p_t * ny) + a_vel[i, 1] * (p_n * ny + p_t * nx)
+        if friction:
+            a_wpt[j, i] -= radius[i] * inv_i[i] * a_omg[i]
+            a_r[i] -= p_t * inv_i[i] * a_omg[i]
+            a_ii[i] -= radius[i] * p_t * a_omg[i]
+
     # each listed slot's derivatives into its operands (a pair's at its lower end)
     for c in range(n_col):
         for s in range(v_end[c], v_end[c + 1]):
@@ -409,7 +481,7 @@ def _run(args, rets, like):
                 member(args, 36, b, 2 * n_p, like).reshape(pv), member(args, 37, b, n_p, like),
                 member(args, 38, b, 2 * n_p, like).reshape(pv), member(args, 39, b, cn, like).reshape(pc),
                 member(args, 40, b, cn, like).reshape(pc), member(args, 41, b, cw, like).reshape(pw),
-                member(args, 42, b, cw, like).reshape(pw),
+                member(args, 42, b, cw, like).reshape(pw), member(args, 43, b, 2 * n_p, like).reshape(pv),
                 o[0].reshape(pv), o[1], o[2].reshape(pc), o[3].reshape(pc), o[4].reshape(pw), o[5].reshape(pw),
                 o[6].reshape(pc3), o[7].reshape(pc), o[8], o[9].reshape(pc), o[10].reshape(pc),
                 o[11].reshape(pc), o[12].reshape(pc), o[13].reshape(pc), o[14].reshape(pc),

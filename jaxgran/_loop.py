@@ -13,7 +13,7 @@ from numba.core.extending import intrinsic
 
 __all__ = ["solve", "operands", "frame_buffers", "make_handler", "N_ARGS", "N_RETS", "N_CONSTS"]
 
-N_ARGS, N_RETS, N_CONSTS = 36, 10, 9
+N_ARGS, N_RETS, N_CONSTS = 36, 11, 9
 """The FFI call's operands and results, in the order of ``_native._ffi_operands``, and the
 constants (0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
 
@@ -66,11 +66,14 @@ def wake(i, moved, live, order, n_live, start, slot_of, mv):
             n_live[kind, c] += 1
 
 @njit(cache=True, error_model="numpy")
-def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
+def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
           tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
           inv_m, inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept, record):
-    """One member.  ``vel``, ``omg``, ``pn``, ``pt``, ``wpn``, ``wpt`` hold the start
-    values and are updated in place; ``vs`` (zeros) receives the split velocity.
+    """One member.  ``vel``, ``omg`` hold the free velocities and spins (before the warm
+    start), ``pn``, ``pt``, ``wpn``, ``wpt`` the warm-start impulses; all are updated in
+    place: the warm start is applied to the velocities first (``_solver.apply_impulses``),
+    then the sweeps run.  ``vs`` (zeros) receives the split velocity, ``shift`` (zeros)
+    the impacts' position change at their time of impact (``_solver.impact_shift``).
     With ``record`` every contact update is logged for the reverse sweeps (``_adjoint``),
     which get the listing and the log returned.
     ``consts`` (``N_CONSTS``) are in the arrays' dtype, so that every
@@ -131,6 +134,29 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             r[RI], r[RP], r[MI], r[MP] = radius[i], radius[p], inv_m[i], inv_m[p]
             r[II], r[IP], r[PN], r[PT], r[Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
             r[MN], r[MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
+    # the warm start: the lasting contacts' impulses of the last step, on the free velocities
+    for s in range(mw):
+        j, i = wj[s], wi[s]
+        p_n, p_t = wpn[j, i], wpt[j, i]
+        if p_n != zero or p_t != zero:
+            nx, ny = w_n[j, i, 0], w_n[j, i, 1]
+            vel[i, 0] = vel[i, 0] + inv_m[i] * (p_n * nx - p_t * ny)
+            vel[i, 1] = vel[i, 1] + inv_m[i] * (p_n * ny + p_t * nx)
+            if friction:
+                omg[i] = omg[i] - radius[i] * p_t * inv_i[i]
+    for s in range(mv):
+        i, p = iv[s, 0], iv[s, 1]
+        r = fv[s]
+        p_n, p_t = r[PN], r[PT]
+        if p_n != zero or p_t != zero:
+            ix, iy = p_n * r[NX] - p_t * r[NY], p_n * r[NY] + p_t * r[NX]
+            vel[i, 0] = vel[i, 0] + r[MI] * ix
+            vel[i, 1] = vel[i, 1] + r[MI] * iy
+            vel[p, 0] = vel[p, 0] - r[MP] * ix
+            vel[p, 1] = vel[p, 1] - r[MP] * iy
+            if friction:
+                omg[i] = omg[i] - r[RI] * p_t * r[II]
+                omg[p] = omg[p] - r[RP] * p_t * r[IP]
     # A slot whose two particles still have their start velocities and no split velocity
     # waits, off its colour's list of live slots, while its update would change nothing
     # with a zero derivative: a pair of the velocity solve without a warm start whose
@@ -349,6 +375,23 @@ def solve(vel, omg, vs, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, 
             pn[c, i] = pn[c, p] = fv[s, PN]
             if friction:
                 pt[c, i] = pt[c, p] = fv[s, PT]
+    # impacts happen at their time of impact inside the step: (dt/2 - tau) W P
+    for s in range(mv):
+        i, p = iv[s, 0], iv[s, 1]
+        r = fv[s]
+        if r[TOI] != zero:
+            ix, iy = r[TOI] * (r[PN] * r[NX] - r[PT] * r[NY]), r[TOI] * (r[PN] * r[NY] + r[PT] * r[NX])
+            shift[i, 0] = shift[i, 0] + r[MI] * ix
+            shift[i, 1] = shift[i, 1] + r[MI] * iy
+            shift[p, 0] = shift[p, 0] - r[MP] * ix
+            shift[p, 1] = shift[p, 1] - r[MP] * iy
+    for s in range(mw):
+        j, i = wj[s], wi[s]
+        if w_impact[j, i] != 0:
+            toi = half_dt - w_tau[j, i]
+            nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn[j, i], wpt[j, i]
+            shift[i, 0] = shift[i, 0] + inv_m[i] * (toi * (p_n * nx - p_t * ny))
+            shift[i, 1] = shift[i, 1] + inv_m[i] * (toi * (p_n * ny + p_t * nx))
     out_res[0] = res
     out_k[0] = k
     out_swept[0] = swept
@@ -404,11 +447,13 @@ def _run(args, rets, like):
         vel[:] = member(args, 0, b, 2 * n_p, like).reshape(pv)
         omg[:] = member(args, 1, b, n_p, like)
         vs[:] = 0
+        shift = member(rets, 10, b, 2 * n_p, like).reshape(pv)
+        shift[:] = 0
         pn[:] = member(args, 2, b, cn, like).reshape(pc)
         pt[:] = member(args, 3, b, cn, like).reshape(pc)
         wpn[:] = member(args, 4, b, cw, like).reshape(pw)
         wpt[:] = member(args, 5, b, cw, like).reshape(pw)
-        solve(vel, omg, vs, pn, pt, wpn, wpt, *operands(args, b, like, n_p, n_col, n_wall),
+        solve(vel, omg, vs, shift, pn, pt, wpn, wpt, *operands(args, b, like, n_p, n_col, n_wall),
               member(rets, 7, b, 1, like), member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32), False)
 
 

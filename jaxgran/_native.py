@@ -1,8 +1,12 @@
 """The Gauss-Seidel sweeps as one compiled loop over the listed contacts (CPU).
 
-``gauss_seidel`` here takes the arguments of ``_solver.gauss_seidel`` and returns the
-same ``Solution``, computed by a numba kernel that XLA calls through its FFI inside the
-compiled step: no host round trip, no Python per step.  The kernel first lists the slots
+``gauss_seidel`` here takes the arguments of ``_solver.gauss_seidel``, except that the
+velocities are the free ones (the kernel applies the warm start itself), and returns the
+same ``Solution`` with the impacts' shift (``_solver.impact_shift``), computed by a numba
+kernel that XLA calls through its FFI inside the compiled step: no host round trip, no
+Python per step, and nothing computed over every slot that only the listed ones need
+(the warm start and the shift over all slots were a fifth of a step: docs/performance.md,
+session 16).  The kernel first lists the slots
 that can take an impulse (``near``: a candidate of the overlap correction; ``valid``
 ones also of the velocity solve), each pair once, and then sweeps only them, colour by
 colour in the order of the vectorised passes.  Within a colour the slots form a matching,
@@ -39,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.interpreters import ad, batching, mlir
 
-from ._solver import Contacts, Solution, inverse_masses, passes
+from ._solver import Contacts, Solution, apply_impulses, impact_shift, inverse_masses, passes
 
 __all__ = ["gauss_seidel", "kernel_for"]
 
@@ -106,8 +110,9 @@ _vjp_target = functools.partial(_registered, "vjp")
 
 
 def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
-    """``_solver.gauss_seidel`` (without ``accelerate``) by the compiled loop; same
-    arguments and ``Solution`` (``swept``: the particles with a listed contact)."""
+    """``_solver.gauss_seidel`` (without ``accelerate``) by the compiled loop, from the free
+    velocities and spins ``vel``, ``omg`` (the warm start ``warm`` not yet applied); its
+    ``Solution`` with ``shift`` (``swept``: the particles with a listed contact)."""
     dtype = vel.dtype
     n_p = vel.shape[0]
     inv_m, inv_i = inverse_masses(mass, radius, q)
@@ -129,10 +134,10 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
     others = (c.partner.astype(jnp.int32), flag(c.valid), flag(c.near), flag(c.impact), flag(w.valid), flag(w.near),
               flag(w.impact))
     static = (int(sweeps), float(tol), bool(friction), float(relax), float(dt))
-    v, om, vs, pn, pt, w_pn, w_pt, res, k, swept = _kernel(floats, others, static)
+    v, om, vs, pn, pt, w_pn, w_pt, res, k, swept, shift = _kernel(floats, others, static)
     if walls is None:
         w_pn, w_pt = wall_pn, wall_pt
-    return Solution(v, om, vs, (pn, pt, w_pn, w_pt), res, k, swept)
+    return Solution(v, om, vs, (pn, pt, w_pn, w_pt), res, k, swept, shift)
 
 
 def _ffi_operands(floats, others, static):
@@ -157,7 +162,8 @@ def _kernel(floats, others, static):
     dtype = vel.dtype
     shape = lambda a, dt_=dtype: jax.ShapeDtypeStruct(a.shape, dt_)
     out = (shape(vel), shape(omg), shape(vel), shape(pn), shape(pt), shape(w_pn), shape(w_pt),
-           jax.ShapeDtypeStruct((), dtype), jax.ShapeDtypeStruct((), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
+           jax.ShapeDtypeStruct((), dtype), jax.ShapeDtypeStruct((), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
+           shape(vel))
     return tuple(jax.ffi.ffi_call(_target(dtype), out, vmap_method="broadcast_all")(
         *_ffi_operands(floats, others, static)))
 
@@ -167,10 +173,10 @@ def _kernel_jvp(static, primals, tangents):
     floats, others = primals
     out = _kernel(floats, others, static)
     d = _tangent_p.bind(*floats, *others, *tangents[0], static=static, lead=0)
-    res, k, swept = out[7:]
+    res, k, swept = out[7:10]
     int_zero = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)
     # the residual is a diagnostic: its derivative is taken as zero
-    return out, tuple(d) + (jnp.zeros_like(res), int_zero(k), int_zero(swept))
+    return out, tuple(d[:7]) + (jnp.zeros_like(res), int_zero(k), int_zero(swept), d[7])
 
 
 # The tangent map of the sweeps, a primitive linear in its last operands (the floats'
@@ -182,7 +188,8 @@ _N_FLOATS, _N_OTHERS = 27, 7
 
 
 def _reference(floats, others, static):
-    """The vectorised passes on the loop's operands: (vel, omega, v_split, pn, pt, wall_pn, wall_pt)."""
+    """The warm start and the vectorised passes on the loop's operands: (vel, omega,
+    v_split, pn, pt, wall_pn, wall_pt, shift)."""
     (vel, omg, pn, pt, w_pn, w_pt, n, gap, radius, inv_mn, inv_mt, tn, tt, tau, un0, w_n, w_gap, w_inv_mn, w_inv_mt,
      w_tn, w_tt, w_tau, w_un0, inv_m, inv_i, mu, mu_w) = floats
     partner, valid, near, impact, w_valid, w_near, w_impact = others
@@ -198,9 +205,15 @@ def _reference(floats, others, static):
         w_r = jnp.broadcast_to(radius, w_gap.shape)
         walls = Contacts(jnp.zeros(w_gap.shape, jnp.int32), w_valid, w_near, w_n, w_gap, w_r, jnp.zeros_like(w_r),
                          w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0)
-    sol = passes(vel, omg, pairs, walls, (pn, pt, w_pn, w_pt), mu, mu_w, inv_m, inv_i, sweeps, tol, friction, relax,
-                 dt)
-    return (sol.vel, sol.omega, sol.v_split) + tuple(sol.impulses)
+    warm = (pn, pt, w_pn, w_pt)
+    dv, dw = apply_impulses(pairs, pn, pt, inv_m, inv_i, radius)
+    if walls is not None:
+        dv2, dw2 = apply_impulses(walls, w_pn, w_pt, inv_m, inv_i, radius)
+        dv, dw = dv + dv2, dw + dw2
+    sol = passes(vel + dv, omg + dw if friction else omg, pairs, walls, warm, mu, mu_w, inv_m, inv_i, sweeps, tol,
+                 friction, relax, dt)
+    shift = impact_shift(pairs, walls, sol.impulses, inv_m, dt)
+    return (sol.vel, sol.omega, sol.v_split) + tuple(sol.impulses) + (shift,)
 
 
 def _tangent(*ops, static, lead):
@@ -216,7 +229,7 @@ def _tangent(*ops, static, lead):
 
 def _tangent_abstract(*ops, static, lead):
     vel, omg, pn, pt, w_pn, w_pt = ops[:6]
-    return [jax.core.ShapedArray(a.shape, a.dtype) for a in (vel, omg, vel, pn, pt, w_pn, w_pt)]
+    return [jax.core.ShapedArray(a.shape, a.dtype) for a in (vel, omg, vel, pn, pt, w_pn, w_pt, vel)]
 
 
 def _tangent_transpose(cts, *ops, static, lead):

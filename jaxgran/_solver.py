@@ -53,6 +53,7 @@ from jax.custom_derivatives import SymbolicZero
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
 __all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "passes", "inverse_masses",
+           "apply_impulses", "impact_shift",
            "slot_impulse", "split_target", "WALL_NORMALS", "compensated", "two_sum"]
 
 from ._walls import WALL_NORMALS  # noqa: E402 (inward unit normals, in the order of WALL_NAMES)
@@ -321,6 +322,28 @@ class Solution(NamedTuple):
     sweeps: jax.Array    # sweeps done (int32)
     swept: jax.Array     # particles the sweeps ran over (int32): N, or less in a small system (``_active``),
                          # or the particles with a listed contact (the "numba" kernel, ``_native``)
+    shift: jax.Array | None = None   # (N, 2) the impacts' position change, m (``impact_shift``); None: not taken
+
+
+def apply_impulses(c: Contacts, pn, pt, inv_m, inv_i, radius):
+    """(dv, dw): the particles' velocity and spin changes, m/s and rad/s, from slot
+    impulses (pn, pt), N s, given their inverse masses and inertias (1/kg, 1/(kg m^2))."""
+    dv = inv_m[:, None] * jnp.sum(slot_impulse(c, pn, pt), axis=0)
+    dw = -radius * inv_i * jnp.sum(pt, axis=0)
+    return dv, dw
+
+
+def impact_shift(pairs: Contacts, walls: Contacts | None, impulses, inv_m, dt):
+    """(N, 2) m: the position change that puts each impact at its time of impact tau inside
+    the step, (dt/2 - tau) W P, from the impulses the sweeps leave (``Solution.impulses``)."""
+    def one(c, pn, pt):
+        toi = jnp.where(c.impact, 0.5 * dt - c.tau, 0)
+        return jnp.sum(slot_impulse(c, toi * pn, toi * pt), axis=0)
+    pn, pt, wall_pn, wall_pt = impulses
+    dx = one(pairs, pn, pt)
+    if walls is not None:
+        dx = dx + one(walls, wall_pn, wall_pt)
+    return inv_m[:, None] * dx
 
 
 def split_target(gap_end, relax, dt):

@@ -18,13 +18,13 @@ import numpy as np
 from . import _active, _contacts, _native
 from ._contacts import ContactCache, allocate, rebuild_if_needed, relative_spread
 from ._record import step_observables
-from ._solver import (Contacts, Solution, compensated, pair_contacts, slot_impulse, two_sum,
-                      wall_contacts)
+from ._solver import (Contacts, Solution, apply_impulses, compensated, impact_shift, inverse_masses, pair_contacts,
+                      two_sum, wall_contacts)
 from ._types import Params, Scene, Solver, State
 from ._validate import is_concrete, prepare
 
-__all__ = ["step", "advance", "prepare_contacts", "start_velocities", "solve_impulses", "advance_state",
-           "apply_impulses", "Prepared", "init_contacts", "allocate_members", "ensure_cache", "friction_on"]
+__all__ = ["step", "advance", "prepare_contacts", "free_velocities", "start_velocities", "solve_impulses",
+           "advance_state", "Prepared", "init_contacts", "allocate_members", "ensure_cache", "friction_on"]
 
 
 def friction_on(solver: Solver, params: Params) -> bool:
@@ -121,34 +121,44 @@ def prepare_contacts(scene: Scene, params: Params, state: State, solver: Solver,
     return Prepared(cache, rebuilt, pairs, walls, warm)
 
 
-def start_velocities(scene: Scene, state: State, solver: Solver, friction: bool, prep: Prepared):
-    """(v0, omega0): free flight over the step, plus the warm-start impulses."""
+def free_velocities(scene: Scene, state: State, solver: Solver):
+    """The velocities at the end of the step in free flight, m/s."""
     v = state.v
     if any(g != 0.0 for g in scene.gravity):
         v = v + jnp.asarray(scene.gravity, v.dtype) * solver.dt
+    return v
+
+
+def start_velocities(scene: Scene, state: State, solver: Solver, friction: bool, prep: Prepared):
+    """(v0, omega0): free flight over the step, plus the warm-start impulses."""
+    inv_m, inv_i = inverse_masses(scene.mass, scene.radius, scene.q)
     pn, pt, wall_pn, wall_pt = prep.warm
-    dv, dw = apply_impulses(prep.pairs, pn, pt, scene.mass, scene.radius, scene.q)
+    dv, dw = apply_impulses(prep.pairs, pn, pt, inv_m, inv_i, scene.radius)
     if prep.walls is not None:
-        dv2, dw2 = apply_impulses(prep.walls, wall_pn, wall_pt, scene.mass, scene.radius, scene.q)
+        dv2, dw2 = apply_impulses(prep.walls, wall_pn, wall_pt, inv_m, inv_i, scene.radius)
         dv, dw = dv + dv2, dw + dw2
-    return v + dv, (state.omega + dw if friction else state.omega)
+    return free_velocities(scene, state, solver) + dv, (state.omega + dw if friction else state.omega)
 
 
 def solve_impulses(scene: Scene, params: Params, state: State, solver: Solver, friction: bool,
                    prep: Prepared) -> Solution:
-    """Stage 2: the Gauss-Seidel sweeps from the start velocities (``start_velocities``): by
-    the compiled loop over the listed contacts (``Solver.kernel`` "numba", ``_native``), or
-    by the vectorised passes over the particles that take part when they fit
-    ``Solver.compact`` (``_active.solve``)."""
-    v0, w0 = start_velocities(scene, state, solver, friction, prep)
+    """Stage 2: the warm start and the Gauss-Seidel sweeps, and the impacts' shift
+    (``Solution.shift``): by the compiled loop over the listed contacts (``Solver.kernel``
+    "numba", ``_native``), or from the start velocities (``start_velocities``) by the
+    vectorised passes over the particles that take part when they fit ``Solver.compact``
+    (``_active.solve``)."""
     if _native.kernel_for(solver) == "numba":
-        sol = _native.gauss_seidel(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius,
-                                   scene.q, solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt)
+        sol = _native.gauss_seidel(free_velocities(scene, state, solver), state.omega, prep.pairs, prep.walls,
+                                   prep.warm, params, scene.mass, scene.radius, scene.q, solver.sweeps, solver.tol,
+                                   friction, solver.overlap_relax, solver.dt)
     else:
+        v0, w0 = start_velocities(scene, state, solver, friction, prep)
         sol = _active.solve(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
                             solver.sweeps, solver.tol, friction, solver.overlap_relax, solver.dt, solver.accelerate,
                             _active.capacity(solver.compact, state.x.shape[0], solver.sweeps),
                             _active.screen_margin(scene.gravity, scene.radius))
+        sol = sol._replace(shift=impact_shift(prep.pairs, prep.walls, sol.impulses, inverse_masses(
+            scene.mass, scene.radius, scene.q)[0], solver.dt))
     return sol if friction else sol._replace(omega=state.omega)
 
 
@@ -157,17 +167,10 @@ def advance_state(scene: Scene, state: State, solver: Solver, prep: Prepared, so
     the overlap correction), the cache for the next step (lasting contacts' impulses
     kept for its warm start) and the step's ``info``."""
     x, dt = state.x, solver.dt
-    mass, radius, q = scene.mass, scene.radius, scene.q
     pairs, walls, cache = prep.pairs, prep.walls, prep.cache
     pn, pt, wall_pn, wall_pt = sol.impulses
-    # impacts happen at their time of impact tau inside the step, not at its middle
-    toi = jnp.where(pairs.impact, 0.5 * dt - pairs.tau, 0)
-    dx, _ = apply_impulses(pairs, toi * pn, toi * pt, mass, radius, q)
-    if walls is not None:
-        toiw = jnp.where(walls.impact, 0.5 * dt - walls.tau, 0)
-        dxw, _ = apply_impulses(walls, toiw * wall_pn, toiw * wall_pt, mass, radius, q)
-        dx = dx + dxw
-    move = 0.5 * dt * (state.v + sol.vel) + dx + dt * sol.v_split
+    # impacts happen at their time of impact tau inside the step, not at its middle (sol.shift)
+    move = 0.5 * dt * (state.v + sol.vel) + sol.shift + dt * sol.v_split
     if compensated(x):
         x_new, x_lo = two_sum(x, move + cache.x_lo)
     else:
@@ -209,13 +212,6 @@ def advance(scene: Scene, params: Params, state: State, solver: Solver, friction
     new_state, info = advance_state(scene, state, solver, prep, sol)
     obs = step_observables(record, scene, prep.pairs, prep.walls, *sol.impulses)
     return new_state, info, obs
-
-
-def apply_impulses(c, pn, pt, mass, radius, q):
-    """Velocity and spin changes of the particles from slot impulses (pn, pt)."""
-    dv = jnp.sum(slot_impulse(c, pn, pt), axis=0) / mass[:, None]
-    dw = -jnp.sum(pt, axis=0) / (q * mass * radius)
-    return dv, dw
 
 
 def step(scene: Scene, params: Params, state: State, solver: Solver):

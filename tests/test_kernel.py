@@ -1,7 +1,9 @@
 """The compiled sweep loop (``Solver(kernel="numba")``, ``jaxgran._native``) makes the very
-updates of the vectorised colour passes (``kernel="xla"``): the same impulses to float
-round-off on the paper's pile, and under ``vmap`` each member's own result (its
-derivatives: ``test_adjoint``)."""
+updates of the vectorised colour passes (``kernel="xla"``), with the warm start before them
+and the impacts' shift after: the same impulses and shift to float round-off on the paper's
+pile, and under ``vmap`` each member's own result (its derivatives: ``test_adjoint``)."""
+
+import dataclasses
 
 import functools
 
@@ -27,17 +29,23 @@ def released_pile():
 
 @functools.partial(jax.jit, static_argnums=(3, 4))
 def prepared(scene, params, state, solver, friction=True):
-    """(start velocities, spins, pair slots, wall slots, warm start) of one step."""
+    """(start velocities, spins, pair slots, wall slots, warm start, (free velocities,
+    spins)) of one step."""
     prep = _step.prepare_contacts(scene, params, state, solver, friction)
     v0, w0 = _step.start_velocities(scene, state, solver, friction, prep)
-    return v0, w0, prep.pairs, prep.walls, prep.warm
+    return v0, w0, prep.pairs, prep.walls, prep.warm, (_step.free_velocities(scene, state, solver), state.omega)
 
 
 @functools.partial(jax.jit, static_argnames=("kernel", "sweeps", "tol", "friction"))
 def solved(args, params, mass, radius, q, *, kernel, sweeps=20, tol=0.0, friction=True):
-    v0, w0, pairs, walls, warm = args
-    solve = _native.gauss_seidel if kernel == "numba" else _solver.gauss_seidel
-    return solve(v0, w0, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, 0.2, DT)
+    """The step's solution by ``kernel``: the loop from the free velocities, the vectorised
+    passes from the start velocities and then ``_solver.impact_shift``."""
+    v0, w0, pairs, walls, warm, (v_free, omega) = args
+    if kernel == "numba":
+        return _native.gauss_seidel(v_free, omega, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction,
+                                    0.2, DT)
+    sol = _solver.gauss_seidel(v0, w0, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, 0.2, DT)
+    return sol._replace(shift=_solver.impact_shift(pairs, walls, sol.impulses, 1 / mass, DT))
 
 
 def assert_round_off(a, b, rel=1e-5):
@@ -46,7 +54,7 @@ def assert_round_off(a, b, rel=1e-5):
     scale_v = float(jnp.max(jnp.abs(a.vel)))
     assert abs(float(a.residual) - float(b.residual)) <= rel * scale_v
     assert int(a.sweeps) == int(b.sweeps)
-    for name in ("vel", "omega", "v_split", "impulses"):
+    for name in ("vel", "omega", "v_split", "impulses", "shift"):
         for x, y in zip(jax.tree_util.tree_leaves(getattr(a, name)), jax.tree_util.tree_leaves(getattr(b, name)),
                         strict=True):
             x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
@@ -64,6 +72,20 @@ def test_numba_kernel_equals_the_vectorised_passes_at_the_release():
     assert_round_off(a, b)
 
 
+def test_numba_kernel_applies_the_warm_start_as_the_vectorised_passes():
+    scene, params, state = released_pile()
+    c = state.contacts
+    # last step's impulses at every slot, equal at a pair's two slots, as a step leaves them
+    warm = dataclasses.replace(c, pn=jnp.full_like(c.pn, 1e-7), pt=jnp.full_like(c.pt, -3e-8),
+                               wall_pn=jnp.full_like(c.wall_pn, 2e-7), wall_pt=jnp.full_like(c.wall_pt, 4e-8))
+    args = prepared(scene, params, state.replace(contacts=warm), XLA)
+    assert float(jnp.max(jnp.abs(args[0] - args[5][0]))) > 0       # the warm start moves the velocities
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", sweeps=3)
+    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", sweeps=3)
+    assert float(jnp.max(jnp.abs(a.shift))) > 0                     # impacts shifted to their time of impact
+    assert_round_off(a, b)
+
+
 def test_numba_kernel_equals_the_vectorised_passes_without_friction():
     scene, params, state = released_pile()
     args = prepared(scene, params, state, XLA, False)
@@ -71,7 +93,7 @@ def test_numba_kernel_equals_the_vectorised_passes_without_friction():
     b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", friction=False)
     assert_round_off(a, b)
     # friction off: no tangential impulse and no spin change is computed
-    np.testing.assert_array_equal(np.asarray(b.omega), np.asarray(args[1]))
+    np.testing.assert_array_equal(np.asarray(b.omega), np.asarray(args[5][1]))
     assert not np.any(np.asarray(b.impulses[1]))
 
 
