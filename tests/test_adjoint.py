@@ -222,6 +222,6 @@ def test_a_tangent_of_the_radii_takes_the_gap_down_by_both_radii():
     scene, _, state = released_pile()
     args = _pile_slots_args(scene, state)
     f = lambda r: _solver._pair_slots(*args[:5], r, *args[6:], DT, 2 * 9.81 * DT).gap
-    _, dgap = jax.jvp(f, (args[5],), (jnp.ones_like(args[5]),))
+    _, dgap = jax.jit(lambda r: jax.jvp(f, (r,), (jnp.ones_like(r),)))(args[5])
     listed = np.asarray(state.contacts.partner) < scene.n
     np.testing.assert_allclose(np.asarray(dgap)[listed], -2.0, rtol=1e-6)

@@ -80,8 +80,8 @@ def test_numba_kernel_applies_the_warm_start_as_the_vectorised_passes():
                                wall_pn=jnp.full_like(c.wall_pn, 2e-7), wall_pt=jnp.full_like(c.wall_pt, 4e-8))
     args = prepared(scene, params, state.replace(contacts=warm), XLA)
     assert float(jnp.max(jnp.abs(args[0] - args[5][0]))) > 0       # the warm start moves the velocities
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", sweeps=3)
-    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", sweeps=3)
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
+    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
     assert float(jnp.max(jnp.abs(a.shift))) > 0                     # impacts shifted to their time of impact
     assert_round_off(a, b)
 
