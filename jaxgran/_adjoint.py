@@ -127,32 +127,8 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
     ga = np.zeros((mv, 16), dtype)
     go = np.zeros((mo, 5), dtype)            # nx, ny, gap, un0, 1/W_n
     amu = amuw = zero
-    # the impacts' shift (dt/2 - tau) W (P_n n + P_t t), from the impulses the sweeps leave
-    for c in range(n_col):
-        for s in range(v_end[c], v_end[c + 1]):
-            if impact[c, iv[s, 0]] != 0:
-                i, p = iv[s, 0], iv[s, 1]
-                r, h = fv[s], ga[s]
-                bx, by = r[MI] * c_shift[i, 0] - r[MP] * c_shift[p, 0], r[MI] * c_shift[i, 1] - r[MP] * c_shift[p, 1]
-                _impulse_back(r[PN], r[PT], r[NX], r[NY], r[TOI] * bx, r[TOI] * by, h, apn, apt, a_pt, c, i, s,
-                              friction)
-                ix, iy = r[PN] * r[NX] - r[PT] * r[NY], r[PN] * r[NY] + r[PT] * r[NX]
-                h[_GTOI] += bx * ix + by * iy
-                h[_GMI] += r[TOI] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
-                h[_GMP] -= r[TOI] * (c_shift[p, 0] * ix + c_shift[p, 1] * iy)
-    for s in range(mw):
-        j, i = wj[s], wi[s]
-        if w_impact[j, i] != 0:
-            toi = half_dt - w_tau[j, i]
-            nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn[j, i], wpt[j, i]
-            bx, by = toi * inv_m[i] * c_shift[i, 0], toi * inv_m[i] * c_shift[i, 1]
-            a_wpn[j, i] += bx * nx + by * ny
-            a_wpt[j, i] += -bx * ny + by * nx
-            a_wn[j, i, 0] += p_n * bx + p_t * by
-            a_wn[j, i, 1] += p_n * by - p_t * bx
-            ix, iy = p_n * nx - p_t * ny, p_n * ny + p_t * nx
-            a_wtau[j, i] -= inv_m[i] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
-            a_im[i] += toi * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
+    _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, a_pt, wpn, wpt, w_n, w_impact, w_tau,
+                inv_m, half_dt, a_wpn, a_wpt, a_wn, a_wtau, a_im, friction)
 
     for e in range(log.shape[0] - 1, -1, -1):
         kind, s = log_at[e, 0], log_at[e, 1]
@@ -393,8 +369,52 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_wn[j, i, 1] += gy
             a_wimn[j, i] += gimn - gmn / (imn * imn)
 
-    # the warm start, applied to the free velocities before the sweeps: a_vel, a_omg are
-    # now the cotangents of the start velocities, and those of the free ones alike
+    _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, apt, ga, a_pt, w_n, inv_m, inv_i,
+               radius, a_wpn, a_wpt, a_wn, a_im, a_r, a_ii, friction)
+
+    _into_operands(fv, iv, fo, io, v_end, n_end, impact, apn, apt, ga, go, a_pn, a_pt, a_n, a_imn, a_imt, a_tn,
+                   a_tt, a_gap, a_un0, a_tau, a_r, a_im, a_ii, friction)
+    a_mu[0] = amu
+    a_muw[0] = amuw
+
+
+@njit(cache=True, error_model="numpy")
+def _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, a_pt, wpn, wpt, w_n, w_impact, w_tau, inv_m,
+                half_dt, a_wpn, a_wpt, a_wn, a_wtau, a_im, friction):
+    """``adjoint``: the cotangents that the impacts' shift gives the impulses the sweeps leave."""
+    n_col, mw = v_end.shape[0] - 1, wj.shape[0]
+    for c in range(n_col):
+        for s in range(v_end[c], v_end[c + 1]):
+            if impact[c, iv[s, 0]] != 0:
+                i, p = iv[s, 0], iv[s, 1]
+                r, h = fv[s], ga[s]
+                bx, by = r[MI] * c_shift[i, 0] - r[MP] * c_shift[p, 0], r[MI] * c_shift[i, 1] - r[MP] * c_shift[p, 1]
+                _impulse_back(r[PN], r[PT], r[NX], r[NY], r[TOI] * bx, r[TOI] * by, h, apn, apt, a_pt, c, i, s,
+                              friction)
+                ix, iy = r[PN] * r[NX] - r[PT] * r[NY], r[PN] * r[NY] + r[PT] * r[NX]
+                h[_GTOI] += bx * ix + by * iy
+                h[_GMI] += r[TOI] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
+                h[_GMP] -= r[TOI] * (c_shift[p, 0] * ix + c_shift[p, 1] * iy)
+    for s in range(mw):
+        j, i = wj[s], wi[s]
+        if w_impact[j, i] != 0:
+            toi = half_dt - w_tau[j, i]
+            nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn[j, i], wpt[j, i]
+            bx, by = toi * inv_m[i] * c_shift[i, 0], toi * inv_m[i] * c_shift[i, 1]
+            a_wpn[j, i] += bx * nx + by * ny
+            a_wpt[j, i] += -bx * ny + by * nx
+            a_wn[j, i, 0] += p_n * bx + p_t * by
+            a_wn[j, i, 1] += p_n * by - p_t * bx
+            ix, iy = p_n * nx - p_t * ny, p_n * ny + p_t * nx
+            a_wtau[j, i] -= inv_m[i] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
+            a_im[i] += toi * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
+
+
+@njit(cache=True, error_model="numpy")
+def _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, apt, ga, a_pt, w_n, inv_m, inv_i,
+               radius, a_wpn, a_wpt, a_wn, a_im, a_r, a_ii, friction):
+    """``adjoint``: the warm start's transpose, from the start velocities' cotangents."""
+    n_col, mw = v_end.shape[0] - 1, wj.shape[0]
     for c in range(n_col):
         for s in range(v_end[c], v_end[c + 1]):
             i, p = iv[s, 0], iv[s, 1]
@@ -426,7 +446,12 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_r[i] -= p_t * inv_i[i] * a_omg[i]
             a_ii[i] -= radius[i] * p_t * a_omg[i]
 
-    # each listed slot's derivatives into its operands (a pair's at its lower end)
+
+@njit(cache=True, error_model="numpy")
+def _into_operands(fv, iv, fo, io, v_end, n_end, impact, apn, apt, ga, go, a_pn, a_pt, a_n, a_imn, a_imt, a_tn,
+                   a_tt, a_gap, a_un0, a_tau, a_r, a_im, a_ii, friction):
+    """``adjoint``: each listed slot's derivatives into its operands (a pair's at its lower end)."""
+    n_col = v_end.shape[0] - 1
     for c in range(n_col):
         for s in range(v_end[c], v_end[c + 1]):
             i, p = iv[s, 0], iv[s, 1]
@@ -460,8 +485,6 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_gap[c, i] += h[2]
             a_un0[c, i] += h[3]
             a_imn[c, i] += -h[4] * mn * mn
-    a_mu[0] = amu
-    a_muw[0] = amuw
 
 
 @njit(cache=True)

@@ -82,9 +82,31 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
     reciprocals computed once per step (a division is the longest step of a contact
     update's dependency chain: 1.35 -> 1.08 ms for 20 sweeps in the arch phase; the
     results move by round-off, within the tests' 1e-5)."""
-    zero, half_dt, relax, tol, inf, inv_dt = consts[0], consts[1], consts[3], consts[4], consts[5], consts[6]
+    zero, half_dt = consts[0], consts[1]
+    fv, iv, ln, v_end, n_end, wj, wi, touched = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt,
+                                                         impact, tau, un0, w_near, inv_m, inv_i, pn, pt, half_dt, zero)
+    _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, friction, zero)
+    fo, io, moved, live, n_live, start, order, slot_of, swept = _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n,
+                                                                      gap, un0, inv_mn, touched, friction, half_dt,
+                                                                      zero)
+    res, k, log, log_at = _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved, live, n_live,
+                                  start, order, slot_of, w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt,
+                                  w_impact, w_tau, w_un0, radius, inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
+                                  record)
+    _finish(pn, pt, shift, fv, iv, v_end, wj, wi, wpn, wpt, w_n, w_impact, w_tau, inv_m, friction, half_dt, zero)
+    out_res[0] = res
+    out_k[0] = k
+    out_swept[0] = swept
+    return fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at
+
+
+
+@njit(cache=True, error_model="numpy")
+def _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_near, inv_m, inv_i,
+             pn, pt, half_dt, zero):
+    """``solve``'s listing: the listed pairs' rows, the correction's candidates, the walls."""
     n_col, n_p = partner.shape
-    n_wall = w_gap.shape[0]
+    n_wall = w_near.shape[0]
     # the listed slots, colour by colour: pairs once (at their lower end), those of the
     # velocity solve (``valid``) apart from those of the overlap correction alone (a
     # colour is a matching, so the order within it does not matter); walls per particle
@@ -115,11 +137,10 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
                 wi[mw] = i
                 touched[i] = 1
                 mw += 1
-    qw = np.zeros(mw, vel.dtype)
 
     # each listed pair's data in one row (the sweeps read them in order, not scattered
     # over (colours, particles) arrays): the velocity solve's and the correction's alone
-    fv = np.empty((mv, NV), vel.dtype)
+    fv = np.empty((mv, NV), gap.dtype)
     iv = np.empty((mv, 2), np.int32)
     for c in range(n_col):
         for s in range(v_end[c], v_end[c + 1]):
@@ -134,7 +155,13 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
             r[RI], r[RP], r[MI], r[MP] = radius[i], radius[p], inv_m[i], inv_m[p]
             r[II], r[IP], r[PN], r[PT], r[Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
             r[MN], r[MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
-    # the warm start: the lasting contacts' impulses of the last step, on the free velocities
+    return fv, iv, ln[:mn], v_end, n_end, wj[:mw], wi[:mw], touched
+
+
+@njit(cache=True, error_model="numpy")
+def _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, friction, zero):
+    """``solve``'s warm start: the listed contacts' impulses of the last step, on the free velocities."""
+    mv, mw = fv.shape[0], wj.shape[0]
     for s in range(mw):
         j, i = wj[s], wi[s]
         p_n, p_t = wpn[j, i], wpt[j, i]
@@ -157,6 +184,13 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
             if friction:
                 omg[i] = omg[i] - r[RI] * p_t * r[II]
                 omg[p] = omg[p] - r[RP] * p_t * r[IP]
+
+
+@njit(cache=True, error_model="numpy")
+def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touched, friction, half_dt, zero):
+    """``solve``'s live lists: the slots whose update can change something, at the start velocities."""
+    n_col, n_p = partner.shape
+    mv, mn = fv.shape[0], ln.shape[0]
     # A slot whose two particles still have their start velocities and no split velocity
     # waits, off its colour's list of live slots, while its update would change nothing
     # with a zero derivative: a pair of the velocity solve without a warm start whose
@@ -213,6 +247,18 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
     swept = 0
     for i in range(n_p):
         swept += touched[i]
+    return fo, io, moved, live, n_live, start, order, slot_of, swept
+
+
+@njit(cache=True, error_model="numpy")
+def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved, live, n_live, start, order,
+            slot_of, w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m, inv_i,
+            mu, mu_w, consts, sweeps, friction, record):
+    """``solve``'s sweeps (and with ``record`` their log): (residual, sweeps done, log, log_at)."""
+    zero, half_dt, relax, tol, inf, inv_dt = consts[0], consts[1], consts[3], consts[4], consts[5], consts[6]
+    n_col = v_end.shape[0] - 1
+    mv, mn, mw = fv.shape[0], fo.shape[0], wj.shape[0]
+    qw = np.zeros(mw, vel.dtype)
     # the log: per update, what it started from (kind 0 wall, 1 pair, 2 correction
     # alone; its listed index), so that the reverse sweeps replay the updates backwards;
     # and kind 3, a pair waiting at its first visit: its derivative is that of its warm
@@ -369,6 +415,14 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
                     vs[p, 0] = vs[p, 0] + dqp * -nx
                     vs[p, 1] = vs[p, 1] + dqp * -ny
         k += 1
+    return res, k, log[:e], log_at[:e]
+
+
+@njit(cache=True, error_model="numpy")
+def _finish(pn, pt, shift, fv, iv, v_end, wj, wi, wpn, wpt, w_n, w_impact, w_tau, inv_m, friction, half_dt, zero):
+    """``solve``'s end: the pairs' impulses into both of their slots, and the impacts' shift."""
+    n_col = v_end.shape[0] - 1
+    mv, mw = fv.shape[0], wj.shape[0]
     for c in range(n_col):
         for s in range(v_end[c], v_end[c + 1]):
             i, p = iv[s, 0], iv[s, 1]
@@ -392,10 +446,7 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
             nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn[j, i], wpt[j, i]
             shift[i, 0] = shift[i, 0] + inv_m[i] * (toi * (p_n * nx - p_t * ny))
             shift[i, 1] = shift[i, 1] + inv_m[i] * (toi * (p_n * ny + p_t * nx))
-    out_res[0] = res
-    out_k[0] = k
-    out_swept[0] = swept
-    return fv, iv, fo, io, wj[:mw], wi[:mw], v_end, n_end, log[:e], log_at[:e]
+
 
 
 
