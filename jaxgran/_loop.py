@@ -4,7 +4,7 @@ handler that calls it (``_native`` binds it into JAX).
 The loop makes the updates of ``_solver._pass`` in the arrays' precision (to round-off:
 see ``solve``), over the slots that can change anything.  ``make_handler`` compiles the
 handler for one precision, or loads it from numba's cache next to this file (cold: about
-20 s; cached: 0.6 s).
+30 s on the 2-core development machine; cached: 0.6 s).
 """
 
 import numpy as np

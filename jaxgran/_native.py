@@ -70,7 +70,7 @@ def _registered(kind, dtype) -> str:
     """The FFI target of ``kind`` ("gauss_seidel": the sweeps, ``_loop``; "vjp": the
     reverse sweeps, ``_adjoint``) for arrays of ``dtype``, registered on first use (at
     trace time, so before any program that calls it is compiled or loaded from JAX's
-    cache): numba compiles it for that precision (about 20 s) or loads it from its cache
+    cache): numba compiles it for that precision (about 30 s) or loads it from its cache
     (0.6 s), only for runs that use it."""
     name = f"jaxgran_{kind}_{jnp.dtype(dtype).name}"
     with _LOCK:
