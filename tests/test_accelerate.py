@@ -16,7 +16,8 @@ def test_an_isolated_collision_is_unchanged_by_acceleration(x64):
     state = jg.State(jnp.array([[0.0, 0.0], [1.7 * R + 1e-5, 3e-4]]), jnp.array([[0.5, 0.1], [-0.3, 0.0]]),
                      jnp.array([100.0, -50.0]))
     params = jg.Params(eps=0.9, mu=0.5, beta0=0.2)
-    plain, _ = jg.simulate(scene, params, state, jg.Solver(dt=1e-6, sweeps=4), 1e-4)
+    # float64: the vectorised passes, as accelerate's (docs/testing.md)
+    plain, _ = jg.simulate(scene, params, state, jg.Solver(dt=1e-6, sweeps=4, kernel="xla"), 1e-4)
     fast, _ = jg.simulate(scene, params, state, jg.Solver(dt=1e-6, sweeps=4, accelerate=True), 1e-4)
     for a, b in ((plain.v, fast.v), (plain.omega, fast.omega)):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-15)
