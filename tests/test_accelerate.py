@@ -27,7 +27,8 @@ def _column_step(sweeps, accelerate):
     """End velocities of one cold-started step of a frictionless resting 30-high column: the
     unique solution of the step's problem, once converged."""
     scene, params, state = zigzag_column(30, mu=0.0, mu_wall=0.0)
-    solver = jg.Solver(dt=1e-5, sweeps=sweeps, accelerate=accelerate)
+    # float64: the vectorised passes, as accelerate's (docs/testing.md)
+    solver = jg.Solver(dt=1e-5, sweeps=sweeps, accelerate=accelerate, kernel="xla")
     st, _ = jg.step(scene, params, jg.init_contacts(scene, state, solver), solver)
     return np.asarray(st.v)
 
