@@ -16,7 +16,7 @@ import numpy as np
 from numba import carray, cfunc, njit
 
 from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS, NX, NY, PN, PT, RI, RP, SIGNATURE, TN, TOI,
-                    TT, UN0, frame_buffers, member, operands, pointer, sizes, solve)
+                    TT, UN0, frame_buffers, impulse, member, operands, pointer, sizes, solve)
 
 __all__ = ["adjoint", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
 
@@ -55,6 +55,15 @@ def _impulse_back(p_n, p_t, nx, ny, bx, by, h, apn, apt, a_pt, c, i, s, friction
         a_pt[c, i] += -bx * ny + by * nx
     h[_GX] += p_n * bx + p_t * by
     h[_GY] += p_n * by - p_t * bx
+
+
+@njit(inline="always")
+def _wall_impulse_back(p_n, p_t, nx, ny, bx, by, a_wpn, a_wpt, a_wn, j, i):
+    """From the cotangent (bx, by) of a wall's impulse P_n n + P_t t: those of P_n, P_t and n."""
+    a_wpn[j, i] += bx * nx + by * ny
+    a_wpt[j, i] += -bx * ny + by * nx
+    a_wn[j, i, 0] += p_n * bx + p_t * by
+    a_wn[j, i, 1] += p_n * by - p_t * bx
 
 
 @njit(inline="always")
@@ -391,7 +400,7 @@ def _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, a_pt, wpn,
                 bx, by = r[MI] * c_shift[i, 0] - r[MP] * c_shift[p, 0], r[MI] * c_shift[i, 1] - r[MP] * c_shift[p, 1]
                 _impulse_back(r[PN], r[PT], r[NX], r[NY], r[TOI] * bx, r[TOI] * by, h, apn, apt, a_pt, c, i, s,
                               friction)
-                ix, iy = r[PN] * r[NX] - r[PT] * r[NY], r[PN] * r[NY] + r[PT] * r[NX]
+                ix, iy = impulse(r[PN], r[PT], r[NX], r[NY])
                 h[_GTOI] += bx * ix + by * iy
                 h[_GMI] += r[TOI] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
                 h[_GMP] -= r[TOI] * (c_shift[p, 0] * ix + c_shift[p, 1] * iy)
@@ -401,11 +410,8 @@ def _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, a_pt, wpn,
             toi = half_dt - w_tau[j, i]
             nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn[j, i], wpt[j, i]
             bx, by = toi * inv_m[i] * c_shift[i, 0], toi * inv_m[i] * c_shift[i, 1]
-            a_wpn[j, i] += bx * nx + by * ny
-            a_wpt[j, i] += -bx * ny + by * nx
-            a_wn[j, i, 0] += p_n * bx + p_t * by
-            a_wn[j, i, 1] += p_n * by - p_t * bx
-            ix, iy = p_n * nx - p_t * ny, p_n * ny + p_t * nx
+            _wall_impulse_back(p_n, p_t, nx, ny, bx, by, a_wpn, a_wpt, a_wn, j, i)
+            ix, iy = impulse(p_n, p_t, nx, ny)
             a_wtau[j, i] -= inv_m[i] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
             a_im[i] += toi * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
 
@@ -422,7 +428,7 @@ def _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, a
             p_n, p_t = pn0[c, i], pt0[c, i]
             bx, by = r[MI] * a_vel[i, 0] - r[MP] * a_vel[p, 0], r[MI] * a_vel[i, 1] - r[MP] * a_vel[p, 1]
             _impulse_back(p_n, p_t, r[NX], r[NY], bx, by, h, apn, apt, a_pt, c, i, s, friction)
-            ix, iy = p_n * r[NX] - p_t * r[NY], p_n * r[NY] + p_t * r[NX]
+            ix, iy = impulse(p_n, p_t, r[NX], r[NY])
             h[_GMI] += a_vel[i, 0] * ix + a_vel[i, 1] * iy
             h[_GMP] -= a_vel[p, 0] * ix + a_vel[p, 1] * iy
             if friction:
@@ -436,11 +442,9 @@ def _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, a
         j, i = wj[s], wi[s]
         nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn0[j, i], wpt0[j, i]
         bx, by = inv_m[i] * a_vel[i, 0], inv_m[i] * a_vel[i, 1]
-        a_wpn[j, i] += bx * nx + by * ny
-        a_wpt[j, i] += -bx * ny + by * nx
-        a_wn[j, i, 0] += p_n * bx + p_t * by
-        a_wn[j, i, 1] += p_n * by - p_t * bx
-        a_im[i] += a_vel[i, 0] * (p_n * nx - p_t * ny) + a_vel[i, 1] * (p_n * ny + p_t * nx)
+        _wall_impulse_back(p_n, p_t, nx, ny, bx, by, a_wpn, a_wpt, a_wn, j, i)
+        ix, iy = impulse(p_n, p_t, nx, ny)
+        a_im[i] += a_vel[i, 0] * ix + a_vel[i, 1] * iy
         if friction:
             a_wpt[j, i] -= radius[i] * inv_i[i] * a_omg[i]
             a_r[i] -= p_t * inv_i[i] * a_omg[i]

@@ -11,7 +11,7 @@ import numpy as np
 from numba import carray, cfunc, njit, types
 from numba.core.extending import intrinsic
 
-__all__ = ["solve", "operands", "frame_buffers", "make_handler", "N_ARGS", "N_RETS", "N_CONSTS"]
+__all__ = ["solve", "impulse", "operands", "frame_buffers", "make_handler", "N_ARGS", "N_RETS", "N_CONSTS"]
 
 N_ARGS, N_RETS, N_CONSTS = 36, 11, 9
 """The FFI call's operands and results, in the order of ``_native._ffi_operands``, and the
@@ -50,6 +50,21 @@ def member(ptrs, k, b, size, like):
 # then the accumulated impulses and correction
 NX, NY, IMN, IMT, TN, TT, GAP, UN0, TOI, RI, RP, MI, MP, II, IP, PN, PT, Q, MN, MT = range(20)
 NV = 20
+
+
+@njit(inline="always")
+def impulse(p_n, p_t, nx, ny):
+    """The impulse vector P_n n + P_t t of a contact (t = (-n_y, n_x))."""
+    return p_n * nx - p_t * ny, p_n * ny + p_t * nx
+
+
+@njit(inline="always")
+def _push(a, i, p, mi, mp, ix, iy):
+    """A pair's impulse (ix, iy) into rows i (times mi) and p (times -mp) of ``a``."""
+    a[i, 0] = a[i, 0] + mi * ix
+    a[i, 1] = a[i, 1] + mi * iy
+    a[p, 0] = a[p, 0] - mp * ix
+    a[p, 1] = a[p, 1] - mp * iy
 
 
 @njit(inline="always")
@@ -166,9 +181,9 @@ def _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, f
         j, i = wj[s], wi[s]
         p_n, p_t = wpn[j, i], wpt[j, i]
         if p_n != zero or p_t != zero:
-            nx, ny = w_n[j, i, 0], w_n[j, i, 1]
-            vel[i, 0] = vel[i, 0] + inv_m[i] * (p_n * nx - p_t * ny)
-            vel[i, 1] = vel[i, 1] + inv_m[i] * (p_n * ny + p_t * nx)
+            ix, iy = impulse(p_n, p_t, w_n[j, i, 0], w_n[j, i, 1])
+            vel[i, 0] = vel[i, 0] + inv_m[i] * ix
+            vel[i, 1] = vel[i, 1] + inv_m[i] * iy
             if friction:
                 omg[i] = omg[i] - radius[i] * p_t * inv_i[i]
     for s in range(mv):
@@ -176,11 +191,8 @@ def _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, f
         r = fv[s]
         p_n, p_t = r[PN], r[PT]
         if p_n != zero or p_t != zero:
-            ix, iy = p_n * r[NX] - p_t * r[NY], p_n * r[NY] + p_t * r[NX]
-            vel[i, 0] = vel[i, 0] + r[MI] * ix
-            vel[i, 1] = vel[i, 1] + r[MI] * iy
-            vel[p, 0] = vel[p, 0] - r[MP] * ix
-            vel[p, 1] = vel[p, 1] - r[MP] * iy
+            ix, iy = impulse(p_n, p_t, r[NX], r[NY])
+            _push(vel, i, p, r[MI], r[MP], ix, iy)
             if friction:
                 omg[i] = omg[i] - r[RI] * p_t * r[II]
                 omg[p] = omg[p] - r[RP] * p_t * r[IP]
@@ -434,18 +446,15 @@ def _finish(pn, pt, shift, fv, iv, v_end, wj, wi, wpn, wpt, w_n, w_impact, w_tau
         i, p = iv[s, 0], iv[s, 1]
         r = fv[s]
         if r[TOI] != zero:
-            ix, iy = r[TOI] * (r[PN] * r[NX] - r[PT] * r[NY]), r[TOI] * (r[PN] * r[NY] + r[PT] * r[NX])
-            shift[i, 0] = shift[i, 0] + r[MI] * ix
-            shift[i, 1] = shift[i, 1] + r[MI] * iy
-            shift[p, 0] = shift[p, 0] - r[MP] * ix
-            shift[p, 1] = shift[p, 1] - r[MP] * iy
+            ix, iy = impulse(r[PN], r[PT], r[NX], r[NY])
+            _push(shift, i, p, r[MI], r[MP], r[TOI] * ix, r[TOI] * iy)
     for s in range(mw):
         j, i = wj[s], wi[s]
         if w_impact[j, i] != 0:
             toi = half_dt - w_tau[j, i]
-            nx, ny, p_n, p_t = w_n[j, i, 0], w_n[j, i, 1], wpn[j, i], wpt[j, i]
-            shift[i, 0] = shift[i, 0] + inv_m[i] * (toi * (p_n * nx - p_t * ny))
-            shift[i, 1] = shift[i, 1] + inv_m[i] * (toi * (p_n * ny + p_t * nx))
+            ix, iy = impulse(wpn[j, i], wpt[j, i], w_n[j, i, 0], w_n[j, i, 1])
+            shift[i, 0] = shift[i, 0] + inv_m[i] * (toi * ix)
+            shift[i, 1] = shift[i, 1] + inv_m[i] * (toi * iy)
 
 
 

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.interpreters import ad, batching, mlir
 
-from ._solver import Contacts, Solution, apply_impulses, impact_shift, inverse_masses, passes
+from ._solver import Contacts, Solution, impact_shift, inverse_masses, passes, warm_start
 
 __all__ = ["gauss_seidel", "kernel_for"]
 
@@ -206,10 +206,7 @@ def _reference(floats, others, static):
         walls = Contacts(jnp.zeros(w_gap.shape, jnp.int32), w_valid, w_near, w_n, w_gap, w_r, jnp.zeros_like(w_r),
                          w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0)
     warm = (pn, pt, w_pn, w_pt)
-    dv, dw = apply_impulses(pairs, pn, pt, inv_m, inv_i, radius)
-    if walls is not None:
-        dv2, dw2 = apply_impulses(walls, w_pn, w_pt, inv_m, inv_i, radius)
-        dv, dw = dv + dv2, dw + dw2
+    dv, dw = warm_start(pairs, walls, warm, inv_m, inv_i, radius)
     sol = passes(vel + dv, omg + dw if friction else omg, pairs, walls, warm, mu, mu_w, inv_m, inv_i, sweeps, tol,
                  friction, relax, dt)
     shift = impact_shift(pairs, walls, sol.impulses, inv_m, dt)

@@ -53,7 +53,7 @@ from jax.custom_derivatives import SymbolicZero
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
 __all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "passes", "inverse_masses",
-           "apply_impulses", "impact_shift",
+           "apply_impulses", "warm_start", "impact_shift",
            "slot_impulse", "split_target", "WALL_NORMALS", "compensated", "two_sum"]
 
 from ._walls import WALL_NORMALS  # noqa: E402 (inward unit normals, in the order of WALL_NAMES)
@@ -330,6 +330,17 @@ def apply_impulses(c: Contacts, pn, pt, inv_m, inv_i, radius):
     impulses (pn, pt), N s, given their inverse masses and inertias (1/kg, 1/(kg m^2))."""
     dv = inv_m[:, None] * jnp.sum(slot_impulse(c, pn, pt), axis=0)
     dw = -radius * inv_i * jnp.sum(pt, axis=0)
+    return dv, dw
+
+
+def warm_start(pairs: Contacts, walls: Contacts | None, warm, inv_m, inv_i, radius):
+    """(dv, dw): the velocity and spin changes of the warm-start impulses ``warm`` =
+    (pn, pt, wall_pn, wall_pt) of the pair and wall slots (``apply_impulses``)."""
+    pn, pt, wall_pn, wall_pt = warm
+    dv, dw = apply_impulses(pairs, pn, pt, inv_m, inv_i, radius)
+    if walls is not None:
+        dv2, dw2 = apply_impulses(walls, wall_pn, wall_pt, inv_m, inv_i, radius)
+        dv, dw = dv + dv2, dw + dw2
     return dv, dw
 
 

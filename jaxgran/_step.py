@@ -18,8 +18,8 @@ import numpy as np
 from . import _active, _contacts, _native
 from ._contacts import ContactCache, allocate, rebuild_if_needed, relative_spread
 from ._record import step_observables
-from ._solver import (Contacts, Solution, apply_impulses, compensated, impact_shift, inverse_masses, pair_contacts,
-                      two_sum, wall_contacts)
+from ._solver import (Contacts, Solution, compensated, impact_shift, inverse_masses, pair_contacts, two_sum,
+                      wall_contacts, warm_start)
 from ._types import Params, Scene, Solver, State
 from ._validate import is_concrete, prepare
 
@@ -132,11 +132,7 @@ def free_velocities(scene: Scene, state: State, solver: Solver):
 def start_velocities(scene: Scene, state: State, solver: Solver, friction: bool, prep: Prepared):
     """(v0, omega0): free flight over the step, plus the warm-start impulses."""
     inv_m, inv_i = inverse_masses(scene.mass, scene.radius, scene.q)
-    pn, pt, wall_pn, wall_pt = prep.warm
-    dv, dw = apply_impulses(prep.pairs, pn, pt, inv_m, inv_i, scene.radius)
-    if prep.walls is not None:
-        dv2, dw2 = apply_impulses(prep.walls, wall_pn, wall_pt, inv_m, inv_i, scene.radius)
-        dv, dw = dv + dv2, dw + dw2
+    dv, dw = warm_start(prep.pairs, prep.walls, prep.warm, inv_m, inv_i, scene.radius)
     return free_velocities(scene, state, solver) + dv, (state.omega + dw if friction else state.omega)
 
 
