@@ -346,7 +346,20 @@ def _kempe(partner, target, tries=KEMPE_TRIES):
 
 
 def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring="greedy"):
-    """(partner (C, N), overflow bits) of a build at ``x``: integers only.
+    """(partner (C, N), overflow bits) of a build at ``x``: integers only.  On a CPU
+    backend by the compiled loop of ``_build`` (the same algorithm, about 30x faster on
+    the paper's pile), elsewhere by ``_structure_xla``."""
+    if jax.default_backend() != "cpu":
+        return _structure_xla(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring)
+    from ._native import registered
+    sizes = jnp.array([max_neighbors, max_per_cell, max_colors, color_rounds, colouring == "lattice"], jnp.int32)
+    out = (jax.ShapeDtypeStruct((max_colors, x.shape[0]), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
+    call = jax.ffi.ffi_call(registered("build", x.dtype), out, vmap_method="broadcast_all")
+    return tuple(call(x, jnp.asarray(radius, x.dtype), jnp.asarray(skin, x.dtype), sizes))
+
+
+def _structure_xla(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring="greedy"):
+    """``_structure`` by vectorised operations (any backend).
 
     Each colour is one dense pass per sweep, so fewer colours make every sweep
     cheaper.  ``colouring`` (static): "greedy", the parallel greedy rounds alone; or

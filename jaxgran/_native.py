@@ -45,7 +45,7 @@ from jax.interpreters import ad, batching, mlir
 
 from ._solver import Contacts, Solution, impact_shift, inverse_masses, passes, warm_start
 
-__all__ = ["gauss_seidel", "kernel_for"]
+__all__ = ["gauss_seidel", "kernel_for", "registered"]
 
 
 def kernel_for(solver) -> str:
@@ -66,9 +66,10 @@ _LOCK = threading.Lock()
 _HANDLERS: dict = {}
 
 
-def _registered(kind, dtype) -> str:
+def registered(kind, dtype) -> str:
     """The FFI target of ``kind`` ("gauss_seidel": the sweeps, ``_loop``; "vjp": the
-    reverse sweeps, ``_adjoint``) for arrays of ``dtype``, registered on first use (at
+    reverse sweeps, ``_adjoint``; "build": the neighbour list's, ``_build``) for arrays
+    of ``dtype``, registered on first use (at
     trace time, so before any program that calls it is compiled or loaded from JAX's
     cache): numba compiles it for that precision (about 30 s) or loads it from its cache
     (0.6 s), only for runs that use it."""
@@ -77,6 +78,8 @@ def _registered(kind, dtype) -> str:
         if name not in _HANDLERS:
             if kind == "vjp":
                 from . import _adjoint as module
+            elif kind == "build":
+                from . import _build as module
             else:
                 from . import _loop as module
             with _compiling(name):
@@ -105,8 +108,8 @@ def _compiling(name):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-_target = functools.partial(_registered, "gauss_seidel")
-_vjp_target = functools.partial(_registered, "vjp")
+_target = functools.partial(registered, "gauss_seidel")
+_vjp_target = functools.partial(registered, "vjp")
 
 
 def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):

@@ -121,6 +121,39 @@ def test_kempe_swaps_colour_a_bipartite_graph_with_delta_colours():
         assert np.all(p[c, p[c][m]] == np.arange(n)[m])       # both ends in the same colour: a matching
 
 
+STRUCTURE_CASES = {"random packing, greedy": ("greedy", 12, 8), "random packing, lattice rounds": ("lattice", 12, 8),
+                   "too few neighbour slots": ("greedy", 3, 8), "too few cell slots": ("greedy", 12, 1)}
+
+
+@pytest.mark.parametrize("case", STRUCTURE_CASES)
+def test_the_compiled_build_makes_the_vectorised_builds_table(case):
+    # on a CPU backend _structure is the numba loop of _build; _structure_xla the same
+    # algorithm in vectorised operations (any backend), here the reference
+    colouring, k_nbr, k_cell = STRUCTURE_CASES[case]
+    x, r = packing(400, seed=3)
+    x, r = jnp.asarray(x, jnp.float32), jnp.asarray(r, jnp.float32)
+    args = (r, 0.4 * R, k_nbr, k_cell, 12, 24, colouring)
+    loop = jax.jit(lambda x: _contacts._structure(x, *args))(x)
+    ref = jax.jit(lambda x: _contacts._structure_xla(x, *args))(x)
+    np.testing.assert_array_equal(np.asarray(loop[0]), np.asarray(ref[0]))
+    assert int(loop[1]) == int(ref[1])
+    assert (int(loop[1]) != 0) == case.startswith("too few")
+
+
+def test_the_compiled_build_colours_the_papers_pile_as_the_vectorised_one_also_under_vmap():
+    scene, _, state = falling_pile("b")
+    c = jg.init_contacts(scene, state, jg.Solver()).contacts
+    assert c.colouring == "lattice"
+    sheared = np.asarray(state.x) + np.outer(np.linspace(0, 1e-4, scene.n), [1.0, 0.0])   # another table
+    xs = jnp.stack([state.x, jnp.asarray(sheared, state.x.dtype)])
+    args = (scene.radius, c.skin, c.max_neighbors, c.max_per_cell, c.max_colors, c.color_rounds, c.colouring)
+    loop = jax.jit(jax.vmap(lambda x: _contacts._structure(x, *args)))(xs)
+    for b in range(2):
+        ref = jax.jit(lambda x: _contacts._structure_xla(x, *args))(xs[b])
+        np.testing.assert_array_equal(np.asarray(loop[0][b]), np.asarray(ref[0]))
+        assert int(loop[1][b]) == int(ref[1]) == 0
+
+
 def test_too_small_buffers_raise_their_overflow_bits():
     x, r = packing()
     cache = build_jit(jnp.array(x), jnp.array(r), 0, 2e-4, 2, 1, 2, 8)
