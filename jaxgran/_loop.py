@@ -96,9 +96,7 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
     pairs' and the correction's divisions by W_n, W_t and dt are multiplications by
     reciprocals computed once per step (a division is the longest step of a contact
     update's dependency chain: 1.35 -> 1.08 ms for 20 sweeps in the arch phase; the
-    results move by round-off, within the tests' 1e-5).  An update whose two particles
-    have not changed since its own last visit is skipped (``_sweeps``): in exact
-    arithmetic it would find its contact where it left it."""
+    results move by round-off, within the tests' 1e-5)."""
     zero, half_dt = consts[0], consts[1]
     fv, iv, ln, v_end, n_end, wj, wi, touched = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt,
                                                          impact, tau, un0, w_near, inv_m, inv_i, pn, pt, half_dt, zero)
@@ -281,27 +279,13 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
     log = np.empty((n_log, 9), vel.dtype)
     log_at = np.empty((n_log, 2), np.int32)
     e = 0
-    # An update whose particles have not changed since its own last visit would find its
-    # contact at the fixed point it left it at (in exact arithmetic: its impulses and
-    # correction move by round-off only), so it is skipped: ``stamp[i]``, the visit that
-    # last changed particle i's velocity, spin or split velocity; ``seen``, each slot's
-    # last visit (walls, pairs, the correction's alone).  A sweep that changes nothing
-    # leaves every later sweep skipped: the sweeps stop (counted as done).
-    stamp = np.zeros(vel.shape[0], np.int32)
-    seen = np.full(mw + mv + mn, -1, np.int32)
-    visit = np.int32(0)
 
     res = inf
     k = 0
     while k < sweeps and (tol <= zero or res >= tol):
         res = zero
-        changed = False
         for s in range(mw):
             j, i = wj[s], wi[s]
-            visit += np.int32(1)
-            if stamp[i] <= seen[s]:
-                continue
-            seen[s] = visit
             nx, ny = w_n[j, i, 0], w_n[j, i, 1]
             un = vel[i, 0] * nx + vel[i, 1] * ny
             p_n, p_t = wpn[j, i], wpt[j, i]
@@ -342,11 +326,8 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                 wpt[j, i] = pt_new
             vel[i, 0] = vel[i, 0] + inv_m[i] * ix
             vel[i, 1] = vel[i, 1] + inv_m[i] * iy
-            if ix != zero or iy != zero or dq != zero:
-                stamp[i] = visit
-                changed = True
-                if moved[i] == 0:
-                    wake(i, moved, live, order, n_live, start, slot_of, mv)
+            if (ix != zero or iy != zero or dq != zero) and moved[i] == 0:
+                wake(i, moved, live, order, n_live, start, slot_of, mv)
             wpn[j, i] = pn_new
             res = max(res, r)
         for c in range(n_col):
@@ -361,11 +342,6 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
             for h in range(start[0, c], start[0, c] + n_live[0, c]):
                 s = h if every else order[h]
                 i, p = iv[s, 0], iv[s, 1]
-                visit += np.int32(1)
-                last = seen[mw + s]
-                if stamp[i] <= last and stamp[p] <= last:
-                    continue
-                seen[mw + s] = visit
                 r = fv[s]
                 nx, ny, imn = r[NX], r[NY], r[IMN]
                 dvx, dvy = vel[i, 0] - vel[p, 0], vel[i, 1] - vel[p, 1]
@@ -412,8 +388,6 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                 vel[p, 0] = vel[p, 0] + r[MP] * -ix
                 vel[p, 1] = vel[p, 1] + r[MP] * -iy
                 if ix != zero or iy != zero or dq != zero:
-                    stamp[i] = stamp[p] = visit
-                    changed = True
                     if moved[i] == 0:
                         wake(i, moved, live, order, n_live, start, slot_of, mv)
                     if moved[p] == 0:
@@ -426,11 +400,6 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
             for h in range(start[1, c], start[1, c] + n_live[1, c]):
                 s = order[h] - mv
                 i, p = io[s, 0], io[s, 1]
-                visit += np.int32(1)
-                last = seen[mw + mv + s]
-                if stamp[i] <= last and stamp[p] <= last:
-                    continue
-                seen[mw + mv + s] = visit
                 r = fo[s]
                 nx, ny = r[0], r[1]
                 if record:
@@ -446,8 +415,6 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                 q_new = max(q_old + (split - ((vs[i, 0] - vs[p, 0]) * nx + (vs[i, 1] - vs[p, 1]) * ny)) * r[4],
                             zero)
                 if q_new != q_old:
-                    stamp[i] = stamp[p] = visit
-                    changed = True
                     if moved[i] == 0:
                         wake(i, moved, live, order, n_live, start, slot_of, mv)
                     if moved[p] == 0:
@@ -460,8 +427,6 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                     vs[p, 0] = vs[p, 0] + dqp * -nx
                     vs[p, 1] = vs[p, 1] + dqp * -ny
         k += 1
-        if not changed and tol <= zero:
-            k = sweeps
     return res, k, log[:e], log_at[:e]
 
 
