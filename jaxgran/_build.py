@@ -4,12 +4,13 @@ and the XLA FFI handler that calls it inside a compiled step (``_contacts`` bind
 The same algorithm as the vectorised build, step for step: the sorted cell list and its
 candidates, the lattice preference, the parallel greedy colouring rounds (each round
 decided on the last round's colours, as the vectorised rounds are) and the Kempe swaps.
-In float64 the tables are the same (the tests compare them); the positions arrive in
-float64 whatever the run's precision, so a float32 run's candidates are decided on its
-positions without float32 rounding.  On the paper's pile a build takes about 0.2 ms
-here against about 7 ms for the vectorised one (XLA runs its rounds, sorts and
-Kempe walks as hundreds of small ops), and a fall rebuilds every 20 steps or so
-(docs/performance.md, session 17).  Cold compile: a few seconds, once (numba's cache).
+The positions arrive in float64 whatever the run's precision (one compilation serves
+both), so a float32 run's candidates are decided on its positions without float32
+rounding; the tables have equalled the vectorised build's on every state tested, in
+either precision (the tests compare them).  On the paper's pile a build takes about
+1.2 ms here against 6.9 ms for the vectorised one (XLA runs its rounds, sorts and Kempe
+walks as hundreds of small ops), and its 0.1 s fall rebuilds 228 times
+(docs/performance.md, session 17).  Cold compile: about 15 s, once (numba's cache).
 """
 
 import numpy as np
