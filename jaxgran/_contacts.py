@@ -347,7 +347,7 @@ def _kempe(partner, target, tries=KEMPE_TRIES):
 
 def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring="greedy"):
     """(partner (C, N), overflow bits) of a build at ``x``: integers only.  On a CPU
-    backend by the compiled loop of ``_build`` (the same algorithm, about 30x faster on
+    backend by the compiled loop of ``_build`` (the same algorithm, about 6x faster on
     the paper's pile), elsewhere by ``_structure_xla``."""
     if jax.default_backend() != "cpu":
         return _structure_xla(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring)
