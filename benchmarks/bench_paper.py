@@ -12,8 +12,9 @@ against itself run one member at a time -- all in one process.
    after another (throughput ratio), and whether the members equal their single
    runs (the loop with the default solve over the particles taking part, the batch
    dense, ``Solver(compact=1.0)``: under ``vmap`` its ``cond`` would run both branches);
-3. ``jax.grad`` of a scalar of a rollout against the forward run, and the
-   compiled temporary memory of the gradient for 10^2, 10^3, 10^4 steps;
+3. ``jax.grad`` of a scalar of a rollout against the forward run (N = 400, and the
+   paper's own pile of 1562), and the compiled temporary memory of the gradient for
+   10^2, 10^3, 10^4 steps;
 4. ``tol`` that leaves about 3 sweeps per step under a cap of 100, against a fixed
    3-sweep step;
 5. the settled pile's sweep against a sequential numba Gauss-Seidel
@@ -198,6 +199,21 @@ def grad(args):
     row(f"grad / forward, {n_steps} steps (N = 400)", f"{t_g / t_f:.2f}x",
         f"forward {t_f:.2f} s ({jaxgran_kernel(solver)} kernel), grad {t_g:.2f} s "
         f"({'its reverse sweeps' if jaxgran_kernel(solver) == 'numba' else 'the vectorised sweeps reversed'})")
+    if not args.quick:
+        # the paper's own pile: more contacts per particle, so the sweeps weigh more
+        scene_p, params_p, state_p = falling_pile("b")
+        state_p = jg.init_contacts(scene_p, state_p, solver)
+        pp = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params_p)
+
+        def loss_p(mu_wall):
+            fin, _, _ = jg.rollout(scene_p, pp.replace(mu_wall=mu_wall), state_p, solver, n_steps, every=50)
+            return jnp.mean(fin.x[:, 1])
+        fwd_p, g_p = jax.jit(loss_p), jax.jit(jax.grad(loss_p))
+        fwd_p(pp.mu_wall).block_until_ready()
+        g_p(pp.mu_wall).block_until_ready()
+        t_fp, t_gp = best_times([(fwd_p, (pp.mu_wall,)), (g_p, (pp.mu_wall,))], rounds=3)
+        row(f"grad / forward, {n_steps} steps (the paper's pile, N = 1562)", f"{t_gp / t_fp:.2f}x",
+            f"forward {t_fp:.2f} s, grad {t_gp:.2f} s")
     if jaxgran_kernel(solver) != "xla":
         xsolver = solver.replace(kernel="xla")
         fwd_x = jax.jit(lambda m: jnp.mean(jg.rollout(scene, p0.replace(mu_wall=m), state, xsolver, n_steps,
