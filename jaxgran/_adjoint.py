@@ -13,10 +13,10 @@ taken as zero.
 """
 
 import numpy as np
-from numba import carray, cfunc, njit
+from numba import carray, cfunc, njit, prange
 
 from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS, NX, NY, PN, PT, RI, RP, SIGNATURE, TN, TOI,
-                    TT, UN0, frame_buffers, impulse, member, operands, pointer, sizes, solve)
+                    TT, UN0, frame_buffers, impulse, member, operands, pointer, sizes, solve, start_threads)
 
 __all__ = ["adjoint", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
 
@@ -492,28 +492,42 @@ def _into_operands(fv, iv, fo, io, v_end, n_end, impact, apn, apt, ga, go, a_pn,
 
 
 @njit(cache=True)
-def _run(args, rets, like):
-    """Every member of the batch, one after another."""
-    nb, n_p, n_col, n_wall = sizes(args)
+def _member(args, rets, like, b, n_p, n_col, n_wall):
+    """Member b of the batch."""
     cn, cw = n_col * n_p, n_wall * n_p
     pc, pw, pv, pc3, pw3 = (n_col, n_p), (n_wall, n_p), (n_p, 2), (n_col, n_p, 2), (n_wall, n_p, 2)
     lengths = (2 * n_p, n_p, cn, cn, cw, cw, 2 * cn, cn, n_p, cn, cn, cn, cn, cn, cn,
                2 * cw, cw, cw, cw, cw, cw, cw, cw, n_p, n_p, 1, 1)
+    o = [member(rets, m, b, lengths[m], like) for m in range(N_VJP_RETS)]
+    adjoint(member(args, 0, b, 2 * n_p, like).reshape(pv), member(args, 1, b, n_p, like),
+            member(args, 2, b, cn, like).reshape(pc), member(args, 3, b, cn, like).reshape(pc),
+            member(args, 4, b, cw, like).reshape(pw), member(args, 5, b, cw, like).reshape(pw),
+            *operands(args, b, like, n_p, n_col, n_wall),
+            member(args, 36, b, 2 * n_p, like).reshape(pv), member(args, 37, b, n_p, like),
+            member(args, 38, b, 2 * n_p, like).reshape(pv), member(args, 39, b, cn, like).reshape(pc),
+            member(args, 40, b, cn, like).reshape(pc), member(args, 41, b, cw, like).reshape(pw),
+            member(args, 42, b, cw, like).reshape(pw), member(args, 43, b, 2 * n_p, like).reshape(pv),
+            o[0].reshape(pv), o[1], o[2].reshape(pc), o[3].reshape(pc), o[4].reshape(pw), o[5].reshape(pw),
+            o[6].reshape(pc3), o[7].reshape(pc), o[8], o[9].reshape(pc), o[10].reshape(pc),
+            o[11].reshape(pc), o[12].reshape(pc), o[13].reshape(pc), o[14].reshape(pc),
+            o[15].reshape(pw3), o[16].reshape(pw), o[17].reshape(pw), o[18].reshape(pw), o[19].reshape(pw),
+            o[20].reshape(pw), o[21].reshape(pw), o[22].reshape(pw), o[23], o[24], o[25], o[26])
+
+
+@njit(cache=True)
+def _run(args, rets, like):
+    """Every member of the batch, one after another."""
+    nb, n_p, n_col, n_wall = sizes(args)
     for b in range(nb):
-        o = [member(rets, m, b, lengths[m], like) for m in range(N_VJP_RETS)]
-        adjoint(member(args, 0, b, 2 * n_p, like).reshape(pv), member(args, 1, b, n_p, like),
-                member(args, 2, b, cn, like).reshape(pc), member(args, 3, b, cn, like).reshape(pc),
-                member(args, 4, b, cw, like).reshape(pw), member(args, 5, b, cw, like).reshape(pw),
-                *operands(args, b, like, n_p, n_col, n_wall),
-                member(args, 36, b, 2 * n_p, like).reshape(pv), member(args, 37, b, n_p, like),
-                member(args, 38, b, 2 * n_p, like).reshape(pv), member(args, 39, b, cn, like).reshape(pc),
-                member(args, 40, b, cn, like).reshape(pc), member(args, 41, b, cw, like).reshape(pw),
-                member(args, 42, b, cw, like).reshape(pw), member(args, 43, b, 2 * n_p, like).reshape(pv),
-                o[0].reshape(pv), o[1], o[2].reshape(pc), o[3].reshape(pc), o[4].reshape(pw), o[5].reshape(pw),
-                o[6].reshape(pc3), o[7].reshape(pc), o[8], o[9].reshape(pc), o[10].reshape(pc),
-                o[11].reshape(pc), o[12].reshape(pc), o[13].reshape(pc), o[14].reshape(pc),
-                o[15].reshape(pw3), o[16].reshape(pw), o[17].reshape(pw), o[18].reshape(pw), o[19].reshape(pw),
-                o[20].reshape(pw), o[21].reshape(pw), o[22].reshape(pw), o[23], o[24], o[25], o[26])
+        _member(args, rets, like, b, n_p, n_col, n_wall)
+
+
+@njit(cache=True, parallel=True)
+def _run_threads(args, rets, like):
+    """Every member of the batch, shared out over numba's threads (as ``_loop._run_threads``)."""
+    nb, n_p, n_col, n_wall = sizes(args)
+    for b in prange(nb):
+        _member(args, rets, like, b, n_p, n_col, n_wall)
 
 
 @njit(cache=True)
@@ -524,10 +538,30 @@ def _handle(frame, like):
     return 0
 
 
-def make_handler(dtype):
+@njit(cache=True)
+def _handle_threads(frame, like):
+    execute, args, rets = frame_buffers(frame)
+    if execute:
+        _run_threads(carray(pointer(args, I64), N_VJP_ARGS), carray(pointer(rets, I64), N_VJP_RETS), like)
+    return 0
+
+
+def make_handler(dtype, threads=False):
     """The XLA_FFI_Handler of the reverse sweeps for arrays of ``dtype``, compiled on the
-    first gradient in that precision (numba caches it; one function per precision, as in
-    ``_loop``: numba caches no closure)."""
+    first gradient in that precision (numba caches it); with ``threads`` the one of
+    batched calls (as in ``_loop``: one function per variant, numba caches no closure)."""
+    if threads:
+        start_threads()
+        if dtype == "float32":
+            @cfunc(SIGNATURE, cache=True)
+            def vjp_float32_threads(frame):
+                return _handle_threads(frame, F32)
+            return vjp_float32_threads
+
+        @cfunc(SIGNATURE, cache=True)
+        def vjp_float64_threads(frame):
+            return _handle_threads(frame, F64)
+        return vjp_float64_threads
     if dtype == "float32":
         @cfunc(SIGNATURE, cache=True)
         def vjp_float32(frame):

@@ -8,10 +8,11 @@ handler for one precision, or loads it from numba's cache next to this file (col
 """
 
 import numpy as np
-from numba import carray, cfunc, njit, types
+from numba import carray, cfunc, njit, prange, types
 from numba.core.extending import intrinsic
 
-__all__ = ["solve", "impulse", "operands", "frame_buffers", "make_handler", "N_ARGS", "N_RETS", "N_CONSTS"]
+__all__ = ["solve", "impulse", "operands", "frame_buffers", "make_handler", "threads_safe", "start_threads", "N_ARGS", "N_RETS",
+           "N_CONSTS"]
 
 N_ARGS, N_RETS, N_CONSTS = 36, 11, 9
 """The FFI call's operands and results, in the order of ``_native._ffi_operands``, and the
@@ -491,30 +492,45 @@ def operands(args, b, like, n_p, n_col, n_wall):
 
 
 @njit(cache=True)
+def _member(args, rets, like, b, n_p, n_col, n_wall):
+    """Member b of the batch."""
+    cn, cw = n_col * n_p, n_wall * n_p
+    pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
+    vel = member(rets, 0, b, 2 * n_p, like).reshape(pv)
+    omg = member(rets, 1, b, n_p, like)
+    vs = member(rets, 2, b, 2 * n_p, like).reshape(pv)
+    pn = member(rets, 3, b, cn, like).reshape(pc)
+    pt = member(rets, 4, b, cn, like).reshape(pc)
+    wpn = member(rets, 5, b, cw, like).reshape(pw)
+    wpt = member(rets, 6, b, cw, like).reshape(pw)
+    vel[:] = member(args, 0, b, 2 * n_p, like).reshape(pv)
+    omg[:] = member(args, 1, b, n_p, like)
+    vs[:] = 0
+    shift = member(rets, 10, b, 2 * n_p, like).reshape(pv)
+    shift[:] = 0
+    pn[:] = member(args, 2, b, cn, like).reshape(pc)
+    pt[:] = member(args, 3, b, cn, like).reshape(pc)
+    wpn[:] = member(args, 4, b, cw, like).reshape(pw)
+    wpt[:] = member(args, 5, b, cw, like).reshape(pw)
+    solve(vel, omg, vs, shift, pn, pt, wpn, wpt, *operands(args, b, like, n_p, n_col, n_wall),
+          member(rets, 7, b, 1, like), member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32), False)
+
+
+@njit(cache=True)
 def _run(args, rets, like):
     """Every member of the batch, one after another."""
     nb, n_p, n_col, n_wall = sizes(args)
-    cn, cw = n_col * n_p, n_wall * n_p
-    pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
     for b in range(nb):
-        vel = member(rets, 0, b, 2 * n_p, like).reshape(pv)
-        omg = member(rets, 1, b, n_p, like)
-        vs = member(rets, 2, b, 2 * n_p, like).reshape(pv)
-        pn = member(rets, 3, b, cn, like).reshape(pc)
-        pt = member(rets, 4, b, cn, like).reshape(pc)
-        wpn = member(rets, 5, b, cw, like).reshape(pw)
-        wpt = member(rets, 6, b, cw, like).reshape(pw)
-        vel[:] = member(args, 0, b, 2 * n_p, like).reshape(pv)
-        omg[:] = member(args, 1, b, n_p, like)
-        vs[:] = 0
-        shift = member(rets, 10, b, 2 * n_p, like).reshape(pv)
-        shift[:] = 0
-        pn[:] = member(args, 2, b, cn, like).reshape(pc)
-        pt[:] = member(args, 3, b, cn, like).reshape(pc)
-        wpn[:] = member(args, 4, b, cw, like).reshape(pw)
-        wpt[:] = member(args, 5, b, cw, like).reshape(pw)
-        solve(vel, omg, vs, shift, pn, pt, wpn, wpt, *operands(args, b, like, n_p, n_col, n_wall),
-              member(rets, 7, b, 1, like), member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32), False)
+        _member(args, rets, like, b, n_p, n_col, n_wall)
+
+
+@njit(cache=True, parallel=True)
+def _run_threads(args, rets, like):
+    """Every member of the batch, the members shared out over numba's threads (one per
+    core): they write disjoint results, so each equals its single run bit for bit."""
+    nb, n_p, n_col, n_wall = sizes(args)
+    for b in prange(nb):
+        _member(args, rets, like, b, n_p, n_col, n_wall)
 
 
 @njit(cache=True)
@@ -547,13 +563,71 @@ def _handle(frame, like):
     return 0
 
 
+@njit(cache=True)
+def _handle_threads(frame, like):
+    """``_handle`` with the batch's members on numba's threads (``_run_threads``)."""
+    execute, args, rets = frame_buffers(frame)
+    if execute:
+        _run_threads(carray(pointer(args, I64), N_ARGS), carray(pointer(rets, I64), N_RETS), like)
+    return 0
+
+
 F32, F64 = np.empty(0, np.float32), np.empty(0, np.float64)
 SIGNATURE = types.int64(types.CPointer(types.int64))   # XLA_FFI_Error* (XLA_FFI_CallFrame*)
 
 
-def make_handler(dtype):
+def threads_safe() -> bool:
+    """Whether a batch's members may run on numba's threads: unless the environment says
+    ``JAXGRAN_MEMBER_THREADS=0``, when numba's threading layer is one that several
+    threads may call at once (TBB or OpenMP: XLA calls a kernel from one thread per
+    device; numba's own "workqueue" layer would abort the process)."""
+    import importlib
+    import os
+
+    import numba
+    if os.environ.get("JAXGRAN_MEMBER_THREADS", "1") == "0":
+        return False
+    layer = str(numba.config.THREADING_LAYER)
+    # "default" takes the first layer that loads, TBB then OpenMP before workqueue
+    candidates = {"default": ("tbb", "omp"), "threadsafe": ("tbb", "omp"), "safe": ("tbb",), "tbb": ("tbb",),
+                  "omp": ("omp",)}.get(layer, ())
+    for name in candidates:
+        try:
+            importlib.import_module(f"numba.np.ufunc.{name}pool")
+        except ImportError:
+            continue
+        return True
+    return False
+
+
+def start_threads():
+    """Starts numba's thread pool here, with the GIL: a parallel loop first entered from
+    compiled code on one of XLA's threads would start it without (a crash)."""
+    import numba
+    from numba.np.ufunc import parallel
+    parallel._launch_threads()
+    if numba.threading_layer() not in ("tbb", "omp"):
+        raise RuntimeError(f"numba's threading layer is {numba.threading_layer()!r}, which XLA's threads may not "
+                           "call at once: set JAXGRAN_MEMBER_THREADS=0")
+
+
+def make_handler(dtype, threads=False):
     """The XLA_FFI_Handler for arrays of ``dtype`` ("float32" or "float64"), compiled on
-    first use of that precision (numba caches it)."""
+    first use of that precision (numba caches it); with ``threads`` the one of batched
+    calls, whose members share numba's threads.  One function per variant: numba caches
+    no closure."""
+    if threads:
+        start_threads()
+        if dtype == "float32":
+            @cfunc(SIGNATURE, cache=True)
+            def handler_float32_threads(frame):
+                return _handle_threads(frame, F32)
+            return handler_float32_threads
+
+        @cfunc(SIGNATURE, cache=True)
+        def handler_float64_threads(frame):
+            return _handle_threads(frame, F64)
+        return handler_float64_threads
     if dtype == "float32":
         @cfunc(SIGNATURE, cache=True)
         def handler_float32(frame):

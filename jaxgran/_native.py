@@ -16,8 +16,10 @@ A sweep thus costs the listed contacts, not the colours x particles slots of the
 layout (docs/performance.md, session 13: 20 sweeps of a step of the paper's fall in 0.5 ms,
 against 3.3 ms for the dense vectorised passes).
 
-Transformations: under ``jax.vmap`` the kernel loops over the members (``broadcast_all``,
-one call for the batch).  Derivatives: the loop is a ``custom_jvp`` whose tangent map is a
+Transformations: under ``jax.vmap`` one call takes the whole batch, and its members run on
+numba's threads, one per core (``member_threads``: where numba's threading layer lets
+several threads call it; ``JAXGRAN_MEMBER_THREADS=0`` keeps them on one thread): on one CPU
+device a vmapped batch thus uses every core in the sweeps, the largest part of its step.  Derivatives: the loop is a ``custom_jvp`` whose tangent map is a
 primitive (``_tangent_p``), linear in the tangents.  Forward mode evaluates it as the JVP
 of the vectorised passes (``_solver.passes`` on the loop's operands); reverse mode
 transposes it into the reverse sweeps (``_adjoint``), one more compiled loop over the same
@@ -68,22 +70,25 @@ _HANDLERS: dict = {}
 
 def registered(kind, dtype) -> str:
     """The FFI target of ``kind`` ("gauss_seidel": the sweeps, ``_loop``; "vjp": the
-    reverse sweeps, ``_adjoint``; "build": the neighbour list's, ``_build``) for arrays
-    of ``dtype``, registered on first use (at
+    reverse sweeps, ``_adjoint``; "build": the neighbour list's, ``_build``; with
+    "_threads" appended, the sweeps' and reverse sweeps' handlers of batched calls, whose
+    members share numba's threads) for arrays of ``dtype``, registered on first use (at
     trace time, so before any program that calls it is compiled or loaded from JAX's
-    cache): numba compiles it for that precision (about 30 s) or loads it from its cache
-    (0.6 s), only for runs that use it."""
+    cache): numba compiles it for that precision (about 30 s; a "_threads" one 30-60 s)
+    or loads it from its cache (0.6 s), only for runs that use it."""
     name = f"jaxgran_{kind}_{jnp.dtype(dtype).name}"
     with _LOCK:
         if name not in _HANDLERS:
-            if kind == "vjp":
+            base, threads = kind.removesuffix("_threads"), kind.endswith("_threads")
+            if base == "vjp":
                 from . import _adjoint as module
-            elif kind == "build":
+            elif base == "build":
                 from . import _build as module
             else:
                 from . import _loop as module
             with _compiling(name):
-                handler = module.make_handler(jnp.dtype(dtype).name)
+                handler = (module.make_handler(jnp.dtype(dtype).name, threads=True) if threads
+                           else module.make_handler(jnp.dtype(dtype).name))
             jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(ctypes.c_void_p(handler.address)), platform="cpu")
             _HANDLERS[name] = handler        # keeps the compiled code alive
     return name
@@ -110,6 +115,17 @@ def _compiling(name):
 
 _target = functools.partial(registered, "gauss_seidel")
 _vjp_target = functools.partial(registered, "vjp")
+
+
+@functools.cache
+def member_threads() -> bool:
+    """Whether batched calls run their members on numba's threads (``_loop.threads_safe``)."""
+    from ._loop import threads_safe
+    return threads_safe()
+
+
+def _batched_target(kind, dtype) -> str:
+    return registered(kind + "_threads" if member_threads() else kind, dtype)
 
 
 def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
@@ -167,8 +183,24 @@ def _kernel(floats, others, static):
     out = (shape(vel), shape(omg), shape(vel), shape(pn), shape(pt), shape(w_pn), shape(w_pt),
            jax.ShapeDtypeStruct((), dtype), jax.ShapeDtypeStruct((), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
            shape(vel))
-    return tuple(jax.ffi.ffi_call(_target(dtype), out, vmap_method="broadcast_all")(
-        *_ffi_operands(floats, others, static)))
+    return _call(out, *_ffi_operands(floats, others, static))
+
+
+def _call(out, *ops):
+    """The sweeps' FFI call; under ``vmap`` the batched handler (``_batched_target``)."""
+    dtype = ops[0].dtype
+
+    @jax.custom_batching.custom_vmap
+    def call(*ops):
+        return tuple(jax.ffi.ffi_call(_target(dtype), out, vmap_method="broadcast_all")(*ops))
+
+    @call.def_vmap
+    def _batched(size, batched, *ops):
+        ops = [a if b else jnp.broadcast_to(a, (size,) + a.shape) for a, b in zip(ops, batched)]
+        shapes = tuple(jax.ShapeDtypeStruct((size,) + o.shape, o.dtype) for o in out)
+        res = jax.ffi.ffi_call(_batched_target("gauss_seidel", dtype), shapes, vmap_method="broadcast_all")(*ops)
+        return tuple(res), (True,) * len(out)
+    return call(*ops)
 
 
 @_kernel.defjvp
@@ -237,8 +269,8 @@ def _tangent_transpose(cts, *ops, static, lead):
     vel, omg, pn, pt, w_pn, w_pt = floats[:6]
     cts = [ad.instantiate_zeros(ct) for ct in cts]
     out = tuple(jax.ShapeDtypeStruct(f.shape, f.dtype) for f in floats)
-    grads = jax.ffi.ffi_call(_vjp_target(vel.dtype), out, vmap_method="broadcast_all")(
-        *_ffi_operands(floats, others, static), *cts)
+    target = _batched_target("vjp", vel.dtype) if lead else _vjp_target(vel.dtype)
+    grads = jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")(*_ffi_operands(floats, others, static), *cts)
     return [None] * (_N_FLOATS + _N_OTHERS) + list(grads)
 
 

@@ -14,6 +14,11 @@ that a program compiled once is loaded, not recompiled: by the notebooks, the co
 line and the memory probe (subprocesses, which inherit the ``JAX_*`` variables set
 here), by tests that build the same program through another ``jit``, and by the next
 run.  A cache directory the user set (``JAX_COMPILATION_CACHE_DIR``) is kept.
+
+The numba kernels' handlers of batched calls, whose members share numba's threads
+(``_native.member_threads``), compile 30-60 s each cold: the default job runs vmapped
+kernels on one thread (``JAXGRAN_MEMBER_THREADS=0``, unless set), the slow job on
+threads (``tests/test_kernel.py``'s slow tests compare the two).
 """
 
 import os
@@ -27,6 +32,8 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
 def pytest_configure(config):
+    if (config.getoption("markexpr", "") or "").replace(" ", "") != "slow":
+        os.environ.setdefault("JAXGRAN_MEMBER_THREADS", "0")
     cache_dir = os.environ.get("JAX_COMPILATION_CACHE_DIR")
     if not cache_dir:
         cache = getattr(config, "cache", None)

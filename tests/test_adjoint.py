@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran import _step
+from jaxgran import _native, _step
 from jaxgran.scenes import box_gas, falling_pile
 
 DT = 2e-5
@@ -159,6 +159,7 @@ def test_the_gradient_of_a_vmapped_run_is_each_members_own():
     args = primals(state)
     mus = jnp.array([0.1, 0.5, 1.0], jnp.float32)
     batch = jax.jit(jax.grad(lambda m: jnp.sum(jax.vmap(lambda mu: f(*args[:4], mu, *args[5:]))(m))))(mus)
+    assert ("jaxgran_vjp_threads_float32" in _native._HANDLERS) == _native.member_threads()
     for k, mu in enumerate(mus):
         np.testing.assert_allclose(float(batch[k]), float(gradient("numba")(*args[:4], mu, *args[5:])[4]),
                                    rtol=1e-5)

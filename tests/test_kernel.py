@@ -4,6 +4,7 @@ and the impacts' shift after: the same impulses and shift to float round-off on 
 pile, and under ``vmap`` each member's own result (its derivatives: ``test_adjoint``)."""
 
 import dataclasses
+import os
 
 import functools
 
@@ -126,6 +127,8 @@ def test_numba_kernel_under_vmap_gives_each_members_own_result():
     mus = jnp.array([0.0, 0.3, 1.0], jnp.float32)
     batch = jax.vmap(lambda mu: solved(args, params.replace(mu=mu), scene.mass, scene.radius, scene.q,
                                        kernel="numba"))(mus)
+    # the batch ran through the handler of batched calls exactly when its members share threads
+    assert ("jaxgran_gauss_seidel_threads_float32" in _native._HANDLERS) == _native.member_threads()
     for k, mu in enumerate(mus):
         one = solved(args, params.replace(mu=mu), scene.mass, scene.radius, scene.q, kernel="numba")
         for x, y in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(batch), strict=True):
@@ -190,3 +193,27 @@ def test_an_unknown_kernel_is_an_error_naming_it():
 def test_numba_kernel_with_accelerate_is_an_error():
     with pytest.raises(ValueError, match="accelerate"):
         jg.Solver(kernel="numba", accelerate=True)
+
+
+@pytest.mark.slow
+def test_batches_whose_members_share_numbas_threads_equal_their_single_runs():
+    # the vmapped kernel and gradient tests again, in a process whose batches run their
+    # members on numba's threads (the default job keeps them on one: tests/conftest.py)
+    import subprocess
+    import sys
+
+    import numba
+    env = {**os.environ, "JAXGRAN_MEMBER_THREADS": "1"}
+    probe = subprocess.run([sys.executable, "-c", "from jaxgran import _native; print(_native.member_threads())"],
+                           env=env, capture_output=True, text=True, check=True)
+    if probe.stdout.strip() != "True":
+        pytest.skip(f"numba has no thread-safe threading layer here (config {numba.config.THREADING_LAYER!r})")
+    here = os.path.dirname(os.path.abspath(__file__))
+    tests = [os.path.join(here, "test_kernel.py") + "::" + name for name in (
+        "test_numba_kernel_under_vmap_gives_each_members_own_result",
+        "test_numba_kernel_under_nested_vmap_gives_each_members_own_result")]
+    tests.append(os.path.join(here, "test_adjoint.py") + "::test_the_gradient_of_a_vmapped_run_is_each_members_own")
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-m", "", *tests],
+                         env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
+    assert "3 passed" in run.stdout
