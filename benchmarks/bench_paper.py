@@ -178,24 +178,34 @@ def batch(args):
             f"loop {t_loop:.2f} s, vmap {t_vmap:.2f} s; members vs single runs: max abs(dx) = {same:.1e} m")
 
 
-def grad(args):
-    print("\n3. grad through a rollout")
-    scene, params, state = falling_pile("b", n=400)
-    solver = jg.Solver(dt=2e-5, sweeps=20)
-    state = jg.init_contacts(scene, state, solver)
-    n_steps = 100 if args.quick else 1000
+def pile_loss(scene, params, state, solver):
+    """(loss(mu_wall, n, every): the mean height after n steps, params in the state's dtype)."""
     dtype = jnp.asarray(state.x).dtype
     p0 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params)
 
     def loss(mu_wall, n, every):
         fin, _, _ = jg.rollout(scene, p0.replace(mu_wall=mu_wall), state, solver, n, every=every)
         return jnp.mean(fin.x[:, 1])
+    return loss, p0
 
+
+def forward_and_grad(loss, p0, n_steps, rounds):
+    """Best wall times (forward, gradient) of ``loss`` over ``n_steps``, compiled first."""
     fwd = jax.jit(lambda m: loss(m, n_steps, 50))
     g = jax.jit(jax.grad(lambda m: loss(m, n_steps, 50)))
     fwd(p0.mu_wall).block_until_ready()
     g(p0.mu_wall).block_until_ready()
-    t_f, t_g = best_times([(fwd, (p0.mu_wall,)), (g, (p0.mu_wall,))], rounds=5)
+    return best_times([(fwd, (p0.mu_wall,)), (g, (p0.mu_wall,))], rounds=rounds)
+
+
+def grad(args):
+    print("\n3. grad through a rollout")
+    scene, params, state = falling_pile("b", n=400)
+    solver = jg.Solver(dt=2e-5, sweeps=20)
+    state = jg.init_contacts(scene, state, solver)
+    n_steps = 100 if args.quick else 1000
+    loss, p0 = pile_loss(scene, params, state, solver)
+    t_f, t_g = forward_and_grad(loss, p0, n_steps, rounds=5)
     row(f"grad / forward, {n_steps} steps (N = 400)", f"{t_g / t_f:.2f}x",
         f"forward {t_f:.2f} s ({jaxgran_kernel(solver)} kernel), grad {t_g:.2f} s "
         f"({'its reverse sweeps' if jaxgran_kernel(solver) == 'numba' else 'the vectorised sweeps reversed'})")
@@ -203,15 +213,7 @@ def grad(args):
         # the paper's own pile: more contacts per particle, so the sweeps weigh more
         scene_p, params_p, state_p = falling_pile("b")
         state_p = jg.init_contacts(scene_p, state_p, solver)
-        pp = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params_p)
-
-        def loss_p(mu_wall):
-            fin, _, _ = jg.rollout(scene_p, pp.replace(mu_wall=mu_wall), state_p, solver, n_steps, every=50)
-            return jnp.mean(fin.x[:, 1])
-        fwd_p, g_p = jax.jit(loss_p), jax.jit(jax.grad(loss_p))
-        fwd_p(pp.mu_wall).block_until_ready()
-        g_p(pp.mu_wall).block_until_ready()
-        t_fp, t_gp = best_times([(fwd_p, (pp.mu_wall,)), (g_p, (pp.mu_wall,))], rounds=3)
+        t_fp, t_gp = forward_and_grad(*pile_loss(scene_p, params_p, state_p, solver), n_steps, rounds=3)
         row(f"grad / forward, {n_steps} steps (the paper's pile, N = 1562)", f"{t_gp / t_fp:.2f}x",
             f"forward {t_fp:.2f} s, grad {t_gp:.2f} s")
     if jaxgran_kernel(solver) != "xla":

@@ -11,8 +11,8 @@ import numpy as np
 from numba import carray, cfunc, njit, prange, types
 from numba.core.extending import intrinsic
 
-__all__ = ["solve", "impulse", "operands", "frame_buffers", "make_handler", "threads_safe", "start_threads", "N_ARGS", "N_RETS",
-           "N_CONSTS"]
+__all__ = ["solve", "impulse", "operands", "frame_buffers", "make_handler", "threads_safe", "start_threads",
+           "N_ARGS", "N_RETS", "N_CONSTS"]
 
 N_ARGS, N_RETS, N_CONSTS = 36, 11, 9
 """The FFI call's operands and results, in the order of ``_native._ffi_operands``, and the

@@ -19,8 +19,8 @@ against 3.3 ms for the dense vectorised passes).
 Transformations: under ``jax.vmap`` one call takes the whole batch, and its members run on
 numba's threads, one per core (``member_threads``: where numba's threading layer lets
 several threads call it; ``JAXGRAN_MEMBER_THREADS=0`` keeps them on one thread): on one CPU
-device a vmapped batch thus uses every core in the sweeps, the largest part of its step.  Derivatives: the loop is a ``custom_jvp`` whose tangent map is a
-primitive (``_tangent_p``), linear in the tangents.  Forward mode evaluates it as the JVP
+device a vmapped batch thus uses every core in the sweeps, the largest part of its step.
+Derivatives: the loop is a ``custom_jvp`` whose tangent map is a primitive (``_tangent_p``), linear in the tangents.  Forward mode evaluates it as the JVP
 of the vectorised passes (``_solver.passes`` on the loop's operands); reverse mode
 transposes it into the reverse sweeps (``_adjoint``), one more compiled loop over the same
 listed contacts, which replays the step's sweeps and walks them backwards.  A gradient
