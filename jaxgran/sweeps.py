@@ -1,6 +1,6 @@
 """Batched parameter sweeps: a grid of parameters (and seeds) run as one compiled
-contact-dynamics program, its members shared out over every device (mapped on each CPU
-device, vmapped on accelerators).
+contact-dynamics program, its members shared out over every device (vmapped, or mapped
+on CPU devices that have no spare cores for the members' threads: ``auto_batching``).
 
     params, coords = jaxgran.grid(mu_wall=[0, 0.5, 1], eps=[0.8, 0.9])
     res = jaxgran.sweep(scene, (params, coords), state, jaxgran.Solver(), 0.02,
@@ -16,13 +16,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import numbers
+import os
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _progress, _run
+from . import _native, _progress, _run
 from ._accuracy import warn_if_inaccurate
 from ._active import dense_if_transformed
 from ._contacts import describe_overflow
@@ -34,7 +35,7 @@ from ._validate import check_t_end, prepare
 from .cracks import first_crack
 
 __all__ = ["grid", "sweep", "SweepResult", "OBSERVABLES", "seed_states", "observe_records", "batch_size",
-           "member_params", "batch_members", "normalise_observe", "record_for"]
+           "member_params", "batch_members", "normalise_observe", "record_for", "auto_batching"]
 
 PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(Params))
 
@@ -345,6 +346,22 @@ def _members(scene, params, state, *, solver, n_steps, every, record, observe, b
     return jax.vmap(member)(params, state)
 
 
+def auto_batching(devices, solver: Solver, members: int, cores: int | None = None) -> str:
+    """What ``batching="auto"`` runs for ``members`` on ``devices``: "vmap" on
+    accelerators, and on CPU devices when the members' sweeps can share out the
+    ``cores`` (None: the machine's) that the devices leave over -- fewer devices than
+    cores, two members or more per device, the compiled loop (``Solver.kernel``
+    "numba") and numba threads that may be called from XLA (``_native.member_threads``);
+    "map" otherwise.  On the paper's pile, B = 16, one
+    device on two cores: vmap 2.07x the loop's throughput, map 0.80x; two devices: map
+    2.51x, vmap 2.10x (docs/sweeps.md)."""
+    if devices[0].platform != "cpu":
+        return "vmap"
+    cores = (os.cpu_count() or 1) if cores is None else cores
+    spare = len(devices) < cores and members >= 2 * len(devices)
+    return "vmap" if spare and _native.kernel_for(solver) == "numba" and _native.member_threads() else "map"
+
+
 def _mesh_sharding(b, devices=None):
     """(NamedSharding of the batch axis over ``devices`` (None: all), padded B), or
     (None, b) on one device."""
@@ -402,17 +419,19 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
     sub-steps for very fast particles: their neighbour skin grows instead.
     batching: ``"vmap"`` vectorises the members; ``"map"`` runs them one after
       another inside the same compiled program (``jax.lax.map``), each device its
-      own share (``jax.shard_map``, also for vmap); ``"auto"``: map on CPU
-      devices, where both run at about the loop's speed per device on the paper's
-      pile and map keeps less memory (docs/sweeps.md), and vmap on accelerators.
+      own share (``jax.shard_map``, also for vmap); ``"auto"``: vmap, whose members'
+      sweeps share out the cores on numba's threads, unless the CPU devices leave
+      no core spare (one device per core) or the members cannot use the threads:
+      map then (``auto_batching``; docs/sweeps.md).
     The batch axis is sharded over ``devices`` (None: every device,
     ``jax.devices()``) by ``jax.sharding.NamedSharding`` on a one-axis mesh
     ("batch", ``AxisType.Auto``), B padded to a multiple of the device count
     (with copies of member 0, dropped from the result); one device runs it
-    unsharded.  JAX shows one device per CPU, not per core: to use every core,
-    start with ``jax.config.update("jax_num_cpu_devices", os.cpu_count())``
-    before JAX's first computation (on the paper's pile, 2 devices on 2 cores
-    gave 1.9-2.0x the loop's throughput).  Across machines, start every process with
+    unsharded.  JAX shows one device per CPU, not per core: the default
+    (``"auto"``, vmapped there) reaches every core through numba's threads (on the
+    paper's pile, B = 16 on 2 cores: 2.07x the loop's throughput), and one device
+    per core, ``jax.config.update("jax_num_cpu_devices", os.cpu_count())`` before
+    JAX's first computation, mapped on each, a little more (2.51x).  Across machines, start every process with
     ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists them
     all.  Changing the values of the grid (same B, same friction on/off, same
     buffers) compiles nothing new.
@@ -444,7 +463,7 @@ def sweep(scene: Scene, params, state: State, solver: Solver, t_end: float, *, s
 
     sharding, b_pad = _mesh_sharding(b, devices)
     if batching == "auto":
-        batching = "map" if (devices or jax.devices())[0].platform == "cpu" else "vmap"
+        batching = auto_batching(list(devices or jax.devices()), solver, b_pad)
     if batching not in ("vmap", "map"):
         raise ValueError(f'batching must be "auto", "vmap" or "map", got {batching!r}')
     mesh = None if sharding is None else sharding.mesh

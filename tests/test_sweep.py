@@ -3,13 +3,14 @@ members equal to their single runs, an overflow in one member only, .sel and the
 round trip.  The sharded run on fake devices is tests/test_sweep_sharding.py."""
 
 import logging
+import types
 
 import jax
 import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran import observables, scenes, sweeps
+from jaxgran import _native, observables, scenes, sweeps
 
 N = 20
 T_END, EVERY = 1e-3, 5e-4
@@ -55,7 +56,8 @@ def grid_run(pile):
     scene, params, state = pile
     p, c = jg.grid(base=params, mu_wall=[0.1, 0.4, 0.7, 1.0], eps=[0.8, 0.85, 0.9, 0.95])
     res, n = _counting(lambda: jg.sweep(scene, (p, c), state, SOLVER, T_END, every=EVERY,
-                                        observe=("states", "com", "wall_impulse", "first_crack"), progress=False))
+                                        observe=("states", "com", "wall_impulse", "first_crack"), progress=False,
+                                        batching="map"))
     return p, c, res, n
 
 
@@ -154,6 +156,39 @@ def test_members_that_start_from_one_state_are_sized_and_built_once(pile, monkey
     assert len(calls) == 4                          # a sizing trial and a build for each of 2 distinct states
     same = lambda i, j: all(np.array_equal(np.asarray(a)[i], np.asarray(a)[j]) for a in jax.tree_util.tree_leaves(cache))
     assert same(0, 1) and same(0, 3) and not same(0, 2)
+
+
+CPU, GPU = types.SimpleNamespace(platform="cpu"), types.SimpleNamespace(platform="gpu")
+
+
+def test_auto_batching_vmaps_one_cpu_device_whose_members_share_the_cores(monkeypatch):
+    monkeypatch.setattr(_native, "member_threads", lambda: True)
+    assert sweeps.auto_batching([CPU], SOLVER, 16, cores=2) == "vmap"
+
+
+def test_auto_batching_maps_on_a_cpu_device_per_core(monkeypatch):
+    monkeypatch.setattr(_native, "member_threads", lambda: True)
+    assert sweeps.auto_batching([CPU, CPU], SOLVER, 16, cores=2) == "map"
+
+
+def test_auto_batching_maps_a_single_member_per_device(monkeypatch):
+    monkeypatch.setattr(_native, "member_threads", lambda: True)
+    assert sweeps.auto_batching([CPU], SOLVER, 1, cores=2) == "map"
+
+
+def test_auto_batching_maps_where_numbas_threads_cannot_be_shared(monkeypatch):
+    monkeypatch.setattr(_native, "member_threads", lambda: False)
+    assert sweeps.auto_batching([CPU], SOLVER, 16, cores=2) == "map"
+
+
+def test_auto_batching_maps_the_vectorised_sweeps_on_cpu(monkeypatch):
+    monkeypatch.setattr(_native, "member_threads", lambda: True)
+    assert sweeps.auto_batching([CPU], SOLVER.replace(kernel="xla"), 16, cores=2) == "map"
+
+
+def test_auto_batching_vmaps_on_accelerators(monkeypatch):
+    monkeypatch.setattr(_native, "member_threads", lambda: False)
+    assert sweeps.auto_batching([GPU, GPU], SOLVER, 1, cores=2) == "vmap"
 
 
 def test_an_unknown_batching_is_a_value_error_naming_it(pile):

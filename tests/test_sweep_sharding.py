@@ -1,6 +1,6 @@
 """jaxgran.sweep with its batch axis sharded over 4 fake CPU devices equals the same
-sweep on one device, each device mapping its own members (``batching="map"``, the CPU
-default) or the batch vmapped (a subprocess: the device count is fixed at JAX's start)."""
+sweep on one device, each device mapping its own members (``batching="map"``, what
+``"auto"`` picks with a device per core) or the batch vmapped (a subprocess: the device count is fixed at JAX's start)."""
 
 import os
 import subprocess
@@ -19,9 +19,10 @@ SCRIPT = textwrap.dedent("""
     solver = jg.Solver(dt=1e-5, sweeps=10)
     kw = dict(every=1e-4, observe=("states", "com"), progress=False)
     sharded = jg.sweep(scene, grid, state, solver, 3e-4, batching=sys.argv[2], **kw)
-    single = jg.sweep(scene, grid, state, solver, 3e-4, devices=jax.devices()[:1], **kw)
+    single = jg.sweep(scene, grid, state, solver, 3e-4, devices=jax.devices()[:1], batching="map", **kw)
     assert sharded.info["devices"] == 4 and single.info["devices"] == 1
-    assert sharded.info["batching"] == {"auto": "map", "vmap": "vmap"}[sys.argv[2]]   # map: one CPU's default
+    auto = jg.sweeps.auto_batching(jax.devices(), solver, 4)
+    assert sharded.info["batching"] == {"auto": auto, "vmap": "vmap"}[sys.argv[2]]
     np.savez(sys.argv[1], x4=sharded.observed["x"], x1=single.observed["x"],
              c4=sharded.observed["com"], c1=single.observed["com"], f4=sharded.final.x, f1=single.final.x)
 """)
