@@ -13,8 +13,8 @@ against itself run one member at a time -- all in one process.
    runs (the loop with the default solve over the particles taking part, the batch
    dense, ``Solver(compact=1.0)``: under ``vmap`` its ``cond`` would run both branches);
 3. ``jax.grad`` of a scalar of a rollout against the forward run (N = 400, and the
-   paper's own pile of 1562), and the compiled temporary memory of the gradient for
-   10^2, 10^3, 10^4 steps;
+   paper's own pile of 1562), forward mode (``jax.jvp``, one tangent) against it too,
+   and the compiled temporary memory of the gradient for 10^2, 10^3, 10^4 steps;
 4. ``tol`` that leaves about 3 sweeps per step under a cap of 100, against a fixed
    3-sweep step;
 5. the settled pile's sweep against a sequential numba Gauss-Seidel
@@ -190,12 +190,14 @@ def pile_loss(scene, params, state, solver):
 
 
 def forward_and_grad(loss, p0, n_steps, rounds):
-    """Best wall times (forward, gradient) of ``loss`` over ``n_steps``, compiled first."""
+    """Best wall times (forward, gradient, forward-mode derivative) of ``loss`` over
+    ``n_steps``, compiled first."""
     fwd = jax.jit(lambda m: loss(m, n_steps, 50))
     g = jax.jit(jax.grad(lambda m: loss(m, n_steps, 50)))
-    fwd(p0.mu_wall).block_until_ready()
-    g(p0.mu_wall).block_until_ready()
-    return best_times([(fwd, (p0.mu_wall,)), (g, (p0.mu_wall,))], rounds=rounds)
+    jvp = jax.jit(lambda m: jax.jvp(lambda m_: loss(m_, n_steps, 50), (m,), (jnp.ones_like(m),)))
+    for f in (fwd, g, jvp):
+        jax.block_until_ready(f(p0.mu_wall))
+    return best_times([(fwd, (p0.mu_wall,)), (g, (p0.mu_wall,)), (jvp, (p0.mu_wall,))], rounds=rounds)
 
 
 def grad(args):
@@ -205,17 +207,21 @@ def grad(args):
     state = jg.init_contacts(scene, state, solver)
     n_steps = 100 if args.quick else 1000
     loss, p0 = pile_loss(scene, params, state, solver)
-    t_f, t_g = forward_and_grad(loss, p0, n_steps, rounds=5)
+    t_f, t_g, t_j = forward_and_grad(loss, p0, n_steps, rounds=5)
     row(f"grad / forward, {n_steps} steps (N = 400)", f"{t_g / t_f:.2f}x",
         f"forward {t_f:.2f} s ({jaxgran_kernel(solver)} kernel), grad {t_g:.2f} s "
         f"({'its reverse sweeps' if jaxgran_kernel(solver) == 'numba' else 'the vectorised sweeps reversed'})")
+    row(f"forward mode (jvp, one tangent) / forward, {n_steps} steps (N = 400)", f"{t_j / t_f:.2f}x",
+        f"jvp {t_j:.2f} s ({'its tangent sweeps' if jaxgran_kernel(solver) == 'numba' else 'the vectorised JVP'})")
     if not args.quick:
         # the paper's own pile: more contacts per particle, so the sweeps weigh more
         scene_p, params_p, state_p = falling_pile("b")
         state_p = jg.init_contacts(scene_p, state_p, solver)
-        t_fp, t_gp = forward_and_grad(*pile_loss(scene_p, params_p, state_p, solver), n_steps, rounds=3)
+        t_fp, t_gp, t_jp = forward_and_grad(*pile_loss(scene_p, params_p, state_p, solver), n_steps, rounds=3)
         row(f"grad / forward, {n_steps} steps (the paper's pile, N = 1562)", f"{t_gp / t_fp:.2f}x",
             f"forward {t_fp:.2f} s, grad {t_gp:.2f} s")
+        row(f"forward mode (jvp, one tangent) / forward, {n_steps} steps (N = 1562)", f"{t_jp / t_fp:.2f}x",
+            f"jvp {t_jp:.2f} s")
     if jaxgran_kernel(solver) != "xla":
         xsolver = solver.replace(kernel="xla")
         fwd_x = jax.jit(lambda m: jnp.mean(jg.rollout(scene, p0.replace(mu_wall=m), state, xsolver, n_steps,

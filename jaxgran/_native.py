@@ -20,12 +20,13 @@ Transformations: under ``jax.vmap`` one call takes the whole batch, and its memb
 numba's threads, one per core (``member_threads``: where numba's threading layer lets
 several threads call it; ``JAXGRAN_MEMBER_THREADS=0`` keeps them on one thread): on one CPU
 device a vmapped batch thus uses every core in the sweeps, the largest part of its step.
-Derivatives: the loop is a ``custom_jvp`` whose tangent map is a primitive (``_tangent_p``), linear in the tangents.  Forward mode evaluates it as the JVP
-of the vectorised passes (``_solver.passes`` on the loop's operands); reverse mode
-transposes it into the reverse sweeps (``_adjoint``), one more compiled loop over the same
-listed contacts, which replays the step's sweeps and walks them backwards.  A gradient
-thus costs about two more loops, not the dense passes' reverse mode (docs/performance.md,
-session 14), and ``tol`` > 0 can be reversed: the sweeps done are replayed.
+Derivatives: the loop is a ``custom_jvp`` whose tangent map is a primitive (``_tangent_p``),
+linear in the tangents.  Forward mode evaluates it by the tangent sweeps (``_tangents``),
+which replay the step's sweeps and carry each update's tangent forwards; reverse mode
+transposes it into the reverse sweeps (``_adjoint``), which replay them and walk them
+backwards: each one more compiled loop over the same listed contacts, not the dense
+passes' derivatives (docs/performance.md, sessions 14 and 19), and ``tol`` > 0 can be
+differentiated either way: the sweeps done are replayed.
 Nesterov acceleration (``Solver.accelerate``) is not in the kernel: ``kernel_for`` picks
 the vectorised sweeps then.
 """
@@ -45,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.interpreters import ad, batching, mlir
 
-from ._solver import Contacts, Solution, impact_shift, inverse_masses, passes, warm_start
+from ._solver import Contacts, Solution, inverse_masses
 
 __all__ = ["gauss_seidel", "kernel_for", "registered"]
 
@@ -70,9 +71,9 @@ _HANDLERS: dict = {}
 
 def registered(kind, dtype) -> str:
     """The FFI target of ``kind`` ("gauss_seidel": the sweeps, ``_loop``; "vjp": the
-    reverse sweeps, ``_adjoint``; "build": the neighbour list's, ``_build``; with
-    "_threads" appended, the sweeps' and reverse sweeps' handlers of batched calls, whose
-    members share numba's threads) for arrays of ``dtype``, registered on first use (at
+    reverse sweeps, ``_adjoint``; "jvp": the tangent sweeps, ``_tangents``; "build": the
+    neighbour list's, ``_build``; with "_threads" appended, the handlers of batched calls
+    of the first three, whose members share numba's threads) for arrays of ``dtype``, registered on first use (at
     trace time, so before any program that calls it is compiled or loaded from JAX's
     cache): numba compiles it for that precision (about 30 s; a "_threads" one 30-60 s)
     or loads it from its cache (0.6 s), only for runs that use it."""
@@ -82,6 +83,8 @@ def registered(kind, dtype) -> str:
             base, threads = kind.removesuffix("_threads"), kind.endswith("_threads")
             if base == "vjp":
                 from . import _adjoint as module
+            elif base == "jvp":
+                from . import _tangents as module
             elif base == "build":
                 from . import _build as module
             else:
@@ -115,6 +118,7 @@ def _compiling(name):
 
 _target = functools.partial(registered, "gauss_seidel")
 _vjp_target = functools.partial(registered, "vjp")
+_jvp_target = functools.partial(registered, "jvp")
 
 
 @functools.cache
@@ -215,48 +219,21 @@ def _kernel_jvp(static, primals, tangents):
 
 
 # The tangent map of the sweeps, a primitive linear in its last operands (the floats'
-# tangents): evaluated by the JVP of the vectorised passes (forward mode), transposed by
+# tangents): evaluated by the tangent sweeps of ``_tangents`` (forward mode), transposed by
 # the reverse sweeps of ``_adjoint`` (reverse mode).  ``lead``: leading batch axes.
 _tangent_p = jax.extend.core.Primitive("jaxgran_gauss_seidel_tangent")
 _tangent_p.multiple_results = True
 _N_FLOATS, _N_OTHERS = 27, 7
 
 
-def _reference(floats, others, static):
-    """The warm start and the vectorised passes on the loop's operands: (vel, omega,
-    v_split, pn, pt, wall_pn, wall_pt, shift)."""
-    (vel, omg, pn, pt, w_pn, w_pt, n, gap, radius, inv_mn, inv_mt, tn, tt, tau, un0, w_n, w_gap, w_inv_mn, w_inv_mt,
-     w_tn, w_tt, w_tau, w_un0, inv_m, inv_i, mu, mu_w) = floats
-    partner, valid, near, impact, w_valid, w_near, w_impact = others
-    sweeps, tol, friction, relax, dt = static
-    # a slot's radii as ``_solver.pair_contacts`` makes them (an empty slot's partner is itself)
-    n_p = radius.shape[0]
-    own = jnp.arange(n_p, dtype=jnp.int32)[None, :]
-    r = jnp.broadcast_to(radius, gap.shape)
-    r_other = radius[jnp.where(partner < n_p, partner, own)]
-    pairs = Contacts(partner, valid, near, n, gap, r, r_other, inv_mn, inv_mt, tn, tt, impact, tau, un0)
-    walls = None
-    if w_gap.shape[0]:
-        w_r = jnp.broadcast_to(radius, w_gap.shape)
-        walls = Contacts(jnp.zeros(w_gap.shape, jnp.int32), w_valid, w_near, w_n, w_gap, w_r, jnp.zeros_like(w_r),
-                         w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0)
-    warm = (pn, pt, w_pn, w_pt)
-    dv, dw = warm_start(pairs, walls, warm, inv_m, inv_i, radius)
-    sol = passes(vel + dv, omg + dw if friction else omg, pairs, walls, warm, mu, mu_w, inv_m, inv_i, sweeps, tol,
-                 friction, relax, dt)
-    shift = impact_shift(pairs, walls, sol.impulses, inv_m, dt)
-    return (sol.vel, sol.omega, sol.v_split) + tuple(sol.impulses) + (shift,)
-
-
 def _tangent(*ops, static, lead):
     floats, others = ops[:_N_FLOATS], ops[_N_FLOATS:_N_FLOATS + _N_OTHERS]
-    dfloats = ops[_N_FLOATS + _N_OTHERS:]
-
-    def one(floats, others, dfloats):
-        return jax.jvp(lambda f: _reference(f, others, static), (floats,), (dfloats,))[1]
-    for _ in range(lead):
-        one = jax.vmap(one)
-    return list(one(floats, others, dfloats))
+    dfloats = [jnp.asarray(d, f.dtype) for d, f in zip(ops[_N_FLOATS + _N_OTHERS:], floats)]
+    vel = floats[0]
+    out = tuple(jax.ShapeDtypeStruct(a.shape, a.dtype) for a in _tangent_abstract(*ops, static=static, lead=lead))
+    target = _batched_target("jvp", vel.dtype) if lead else _jvp_target(vel.dtype)
+    return list(jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")(*_ffi_operands(floats, others, static),
+                                                                          *dfloats))
 
 
 def _tangent_abstract(*ops, static, lead):

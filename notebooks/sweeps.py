@@ -78,14 +78,17 @@ print({k: v.tolist() for k, v in coords.items()})
 # %% [markdown]
 # ## 2. One compiled program for the whole grid
 #
-# `jaxgran.sweep` vmaps the CD run over the members, with buffers sized for the worst one;
-# an overflow in any member regrows them and redoes that chunk for the batch. The batch axis
-# is sharded over all devices (one CPU here). Only what `observe` names is kept.
+# `jaxgran.sweep` runs the CD run over the members as one program, with buffers sized for
+# the worst one; an overflow in any member regrows them and redoes that chunk for the batch.
+# The batch axis is sharded over all devices; with a device per core each maps its share,
+# and on a single CPU device the batch is vmapped, its sweeps on every core
+# (`res.info["batching"]` says which ran). Only what `observe` names is kept.
 
 # %%
 res = jg.sweep(scene, grid, state, SOLVER, T_END, every=EVERY,
                observe=("states", "com", "wall_impulse", "first_crack"))
-print(res.size, "members in", round(res.info["wall_time_s"], 1), "s; regrowths:", res.info["regrowths"])
+print(res.size, "members in", round(res.info["wall_time_s"], 1), "s; regrowths:", res.info["regrowths"],
+      "| batching:", res.info["batching"])
 
 # %%
 fig = Figure(figsize=(6, 4), layout="constrained")

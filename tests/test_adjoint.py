@@ -2,7 +2,8 @@
 are the transpose of the sweeps' tangent map, so a gradient through ``kernel="numba"``
 equals the one through the vectorised passes (``kernel="xla"``) to round-off, on the
 paper's pile with walls and friction, under ``vmap``, and matches the closed form of a
-collision; the slow job adds float64, no friction, and the transpose of forward mode."""
+collision; the slow job adds float64, no friction, and the transpose of forward mode (the tangent
+sweeps, tests/test_tangents.py)."""
 
 import dataclasses
 import functools
@@ -137,7 +138,7 @@ def test_reverse_sweeps_equal_reverse_mode_in_float64(x64):
 
 @pytest.mark.slow
 def test_reverse_sweeps_are_the_transpose_of_the_forward_tangents():
-    # <c, J t> by forward mode (the vectorised passes' JVP) = <J^T c, t> by the reverse sweeps
+    # <c, J t> by forward mode (the tangent sweeps, ``_tangents``) = <J^T c, t> by the reverse sweeps
     scene, _, state = released_pile()
     f = one_step(scene, state, "numba")
     args = primals(state)
