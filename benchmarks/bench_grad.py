@@ -1,5 +1,6 @@
-"""Reverse-mode gradients of a CD run: their time against the forward run, the API's
-overhead against a hand-written ``jax.grad(rollout)``, and their memory -- one process.
+"""Gradients of a CD run: their time against the forward run (reverse mode, and forward
+mode for one parameter), the API's overhead against a hand-written ``jax.grad(rollout)``,
+and their memory -- one process.
 
     python benchmarks/bench_grad.py [--quick] [--x64] [--n 400] [--steps 1000]
 
@@ -8,7 +9,7 @@ overhead against a hand-written ``jax.grad(rollout)``, and their memory -- one p
    (``jaxgran.losses.com_height``), differentiated with respect to mu_wall:
    * the forward run of the same compiled program (``jaxgran.sensitivity``'s value only);
    * ``jaxgran.sensitivity`` in reverse mode (goal <= 4x the forward run; the CD-cost
-     issue owns the step, this figure the whole gradient);
+     issue owns the step, this figure the whole gradient), and in forward mode;
    * a hand-written ``jax.grad`` of ``jnp.mean(rollout(...)[0].x[:, 1])`` with the
      rollout's own per-interval checkpoints (goal: sensitivity <= 1.2x this);
    both gradients are printed, and must agree (same program, same realisation).
@@ -37,16 +38,19 @@ from jaxgran.scenes import falling_pile  # noqa: E402
 from harness import best_times, setup  # noqa: E402
 
 
-def problem(scene, params, state, solver, n_steps, checkpoint=True):
+def problem(scene, params, state, solver, n_steps, checkpoint=True, mode="reverse"):
     t_end = float(state.t) + n_steps * solver.dt
     loss = com_height(scene, [t_end])
-    return _sensitivity.prepare(loss, scene, params, state, solver, t_end, wrt=("mu_wall",), checkpoint=checkpoint)
+    return _sensitivity.prepare(loss, scene, params, state, solver, t_end, wrt=("mu_wall",), checkpoint=checkpoint,
+                                mode=mode)
 
 
 def programs(prob):
-    """(value program, reverse program) of a ``Problem``, each a function of no arguments."""
+    """(value program, derivative program in ``prob``'s mode) of a ``Problem``, each a
+    function of no arguments."""
     args = (prob.plan, prob.theta, prob.scene, prob.params, prob.state)
-    return (lambda: _sensitivity._value(*args)), (lambda: _sensitivity._reverse(*args))
+    deriv = _sensitivity._reverse if prob.mode == "reverse" else _sensitivity._forward
+    return (lambda: _sensitivity._value(*args)), (lambda: deriv(*args))
 
 
 def temporaries(prob) -> float:
@@ -80,15 +84,19 @@ def main():
         return jnp.mean(fin.x[:, 1])
 
     hand_grad = jax.jit(jax.grad(hand))
+    _, forward = programs(problem(scene, params, state, solver, n_steps, mode="forward"))
     mu = p0.mu_wall
-    for f, a in ((value, ()), (reverse, ()), (hand, (mu,)), (hand_grad, (mu,))):
+    for f, a in ((value, ()), (reverse, ()), (hand, (mu,)), (hand_grad, (mu,)), (forward, ())):
         jax.block_until_ready(f(*a))             # compile and warm
-    t_val, t_rev, t_hand, t_hand_grad = best_times(
-        [(value, ()), (reverse, ()), (hand, (mu,)), (hand_grad, (mu,))], rounds=2 if args.quick else 3)
+    t_val, t_rev, t_hand, t_hand_grad, t_fwd = best_times(
+        [(value, ()), (reverse, ()), (hand, (mu,)), (hand_grad, (mu,)), (forward, ())], rounds=2 if args.quick else 3)
     g_api = float(reverse()[1]["mu_wall"])
+    g_fwd = float(forward()[1]["mu_wall"])
     g_hand = float(hand_grad(mu))
     print(f"  forward (sensitivity's value program): {t_val:.2f} s;  hand-written forward: {t_hand:.2f} s")
     print(f"  sensitivity, reverse: {t_rev:.2f} s = {t_rev / t_val:.2f}x the forward run (goal <= 4x)")
+    print(f"  sensitivity, forward mode (one parameter, its tangent sweeps): {t_fwd:.2f} s = "
+          f"{t_fwd / t_val:.2f}x the forward run; its derivative {g_fwd:.6e} m")
     print(f"  hand-written jax.grad(rollout): {t_hand_grad:.2f} s = {t_hand_grad / t_hand:.2f}x its forward run")
     print(f"  sensitivity / hand-written gradient: {t_rev / t_hand_grad:.2f}x (goal <= 1.2x)")
     print(f"  d(com height)/d mu_wall: sensitivity {g_api:.6e} m, hand-written {g_hand:.6e} m "
