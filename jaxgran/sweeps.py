@@ -352,9 +352,8 @@ def auto_batching(devices, solver: Solver, members: int, cores: int | None = Non
     ``cores`` (None: the machine's) that the devices leave over -- fewer devices than
     cores, two members or more per device, the compiled loop (``Solver.kernel``
     "numba") and numba threads that may be called from XLA (``_native.member_threads``);
-    "map" otherwise.  On the paper's pile, B = 16, one
-    device on two cores: vmap 2.07x the loop's throughput, map 0.80x; two devices: map
-    2.51x, vmap 2.10x (docs/sweeps.md)."""
+    "map" otherwise.  On the paper's pile, B = 16, one device on two cores: vmap 2.07x
+    the loop's throughput, map 0.80x; two devices: map 2.51x, vmap 2.10x (docs/sweeps.md)."""
     if devices[0].platform != "cpu":
         return "vmap"
     cores = (os.cpu_count() or 1) if cores is None else cores
