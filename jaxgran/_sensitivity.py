@@ -358,8 +358,9 @@ def sensitivity(loss, scene: Scene, params: Params, state, solver: Solver, t_end
       ensemble: K, the number of members expected in ``state`` (a check), or None.
       mode: "reverse" (``jax.grad``, any number of parameters) or "forward"
         (``jax.jacfwd``: one forward-mode pass per scalar, for few parameters; with the
-        compiled sweeps on CPU, one parameter costs about 2.8x the forward run against
-        reverse mode's 3.2x, and nothing is stored per step).
+        compiled sweeps on CPU, one parameter costs 2.6-3.1x the forward run against
+        reverse mode's 3.9-4.0x, two on two cores 3.3-3.6x against 3.8-3.9x, and nothing
+        is stored per step: docs/sensitivity.md).
       checkpoint: True (rematerialise every level: ``jax.checkpoint_policies.nothing_saveable``),
         a ``jax.checkpoint_policies`` policy, or False (no rematerialisation: memory
         linear in the steps).
