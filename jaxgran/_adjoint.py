@@ -16,7 +16,8 @@ import numpy as np
 from numba import carray, cfunc, njit, prange
 
 from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS, NX, NY, PN, PT, RI, RP, SIGNATURE, TN, TOI,
-                    TT, UN0, frame_buffers, impulse, member, operands, pointer, sizes, solve, start_threads)
+                    TT, UN0, floats_at, frame_buffers, impulse, max_slope, operands, pointer, replay, results_at,
+                    sizes, start_threads, state_at)
 
 __all__ = ["adjoint", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
 
@@ -27,12 +28,6 @@ order (``floats`` in ``_native.gauss_seidel``)."""
 
 # columns of a listed pair's derivative accumulator
 _GX, _GY, _GIMN, _GMN, _GMT, _GTN, _GTT, _GGAP, _GUN0, _GTOI, _GRI, _GRP, _GMI, _GMP, _GII, _GIP = range(16)
-
-
-@njit(inline="always")
-def _w(a, b, zero, half, one):
-    """d max(a, b) / da as JAX takes it: 1, 0, or half at a tie."""
-    return one if a > b else (zero if a < b else half)
 
 
 @njit(inline="always")
@@ -70,8 +65,8 @@ def _wall_impulse_back(p_n, p_t, nx, ny, bx, by, a_wpn, a_wpt, a_wn, j, i):
 def _clip_back(a_out, big_b, m1, bound, zero, half, one):
     """(a_B, a_bound): the cotangents of B and of the bound from a_out, that of
     min(max(B, -bound), bound) (``jnp.clip``; m1 = max(B, -bound))."""
-    w1 = _w(bound, m1, zero, half, one)
-    w2 = _w(big_b, -bound, zero, half, one)
+    w1 = max_slope(bound, m1, zero, half, one)
+    w2 = max_slope(big_b, -bound, zero, half, one)
     am1 = a_out * w1
     return am1 * w2, a_out * (one - w1) - am1 * (one - w2)
 
@@ -80,7 +75,8 @@ def _clip_back(a_out, big_b, m1, bound, zero, half, one):
 def _split_back(a_split, big_g, relax, inv_dt, zero, half, one):
     """The cotangent of the predicted end gap G from that of the correction's target
     -(max(G, 0) + relax min(G, 0)) / dt."""
-    return -a_split * inv_dt * (_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one))
+    slope = max_slope(big_g, zero, zero, half, one) + relax * max_slope(zero, big_g, zero, half, one)
+    return -a_split * inv_dt * slope
 
 
 @njit(cache=True, error_model="numpy")
@@ -102,13 +98,10 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
     a_wn[:] = 0
     zero, half_dt, relax, inv_dt, half, one = consts[0], consts[1], consts[3], consts[6], consts[7], consts[8]
     n_col, n_p = partner.shape
-    vel, omg, vs = vel0.copy(), omg0.copy(), np.zeros_like(vel0)
-    pn, pt, wpn, wpt = pn0.copy(), pt0.copy(), wpn0.copy(), wpt0.copy()
-    res, k, swept = np.empty(1, vel0.dtype), np.empty(1, np.int32), np.empty(1, np.int32)
-    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at = solve(
-        vel, omg, vs, np.zeros_like(vel0), pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt,
-        tn, tt, impact, tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
-        inv_m, inv_i, mu, mu_w, consts, sweeps, friction, res, k, swept, True)
+    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at, wpn, wpt = replay(
+        vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau,
+        un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu,
+        mu_w, consts, sweeps, friction)
     mv, mo, mw = fv.shape[0], fo.shape[0], wj.shape[0]
     dtype = vel0.dtype
 
@@ -192,7 +185,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             h[_GMP] -= dq * sp
             h[_GX] += dq * (mi * asix - mp * aspx)
             h[_GY] += dq * (mi * asiy - mp * aspy)
-            a_q = (aq[s] + adq) * _w(big_q, zero, zero, half, one)
+            a_q = (aq[s] + adq) * max_slope(big_q, zero, zero, half, one)
             aq_in = a_q - adq
             asplit, asn = a_q * mn, -a_q * mn
             h[_GMN] += a_q * (split - sn)
@@ -226,7 +219,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
                 h[_GRI] -= aut * wi_
                 h[_GRP] -= aut * wp_
                 apt[s] = apt_in
-            a_a = apn_new * _w(big_a, zero, zero, half, one)
+            a_a = apn_new * max_slope(big_a, zero, zero, half, one)
             apn[s] = apn_in + a_a
             h[_GTN] += a_a * mn
             aun -= a_a * mn
@@ -268,7 +261,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_im[p] -= dq * sp
             h[0] += dq * (mi * asix - mp * aspx)
             h[1] += dq * (mi * asiy - mp * aspy)
-            a_q = (aqo[s] + adq) * _w(big_q, zero, zero, half, one)
+            a_q = (aqo[s] + adq) * max_slope(big_q, zero, zero, half, one)
             aqo[s] = a_q - adq
             asplit, asn = a_q * mn, -a_q * mn
             h[4] += a_q * (split - sn)
@@ -327,7 +320,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             a_im[i] += dq * si
             gx += dq * mi * asix
             gy += dq * mi * asiy
-            a_q = (aqw[s] + adq) * _w(big_q, zero, zero, half, one)
+            a_q = (aqw[s] + adq) * max_slope(big_q, zero, zero, half, one)
             aqw[s] = a_q - adq
             asplit, asn = a_q / imn, -a_q / imn
             gmn = a_q * (split - sn)
@@ -363,7 +356,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
                 a_wpt[j, i] = apt_in
             if not ok:
                 apn_new = zero
-            a_a = apn_new * _w(big_a, zero, zero, half, one)
+            a_a = apn_new * max_slope(big_a, zero, zero, half, one)
             a_wpn[j, i] = apn_in + a_a
             a_wtn[j, i] += a_a / imn
             aun -= a_a / imn
@@ -494,24 +487,8 @@ def _into_operands(fv, iv, fo, io, v_end, n_end, impact, apn, apt, ga, go, a_pn,
 @njit(cache=True)
 def _member(args, rets, like, b, n_p, n_col, n_wall):
     """Member b of the batch."""
-    cn, cw = n_col * n_p, n_wall * n_p
-    pc, pw, pv, pc3, pw3 = (n_col, n_p), (n_wall, n_p), (n_p, 2), (n_col, n_p, 2), (n_wall, n_p, 2)
-    lengths = (2 * n_p, n_p, cn, cn, cw, cw, 2 * cn, cn, n_p, cn, cn, cn, cn, cn, cn,
-               2 * cw, cw, cw, cw, cw, cw, cw, cw, n_p, n_p, 1, 1)
-    o = [member(rets, m, b, lengths[m], like) for m in range(N_VJP_RETS)]
-    adjoint(member(args, 0, b, 2 * n_p, like).reshape(pv), member(args, 1, b, n_p, like),
-            member(args, 2, b, cn, like).reshape(pc), member(args, 3, b, cn, like).reshape(pc),
-            member(args, 4, b, cw, like).reshape(pw), member(args, 5, b, cw, like).reshape(pw),
-            *operands(args, b, like, n_p, n_col, n_wall),
-            member(args, 36, b, 2 * n_p, like).reshape(pv), member(args, 37, b, n_p, like),
-            member(args, 38, b, 2 * n_p, like).reshape(pv), member(args, 39, b, cn, like).reshape(pc),
-            member(args, 40, b, cn, like).reshape(pc), member(args, 41, b, cw, like).reshape(pw),
-            member(args, 42, b, cw, like).reshape(pw), member(args, 43, b, 2 * n_p, like).reshape(pv),
-            o[0].reshape(pv), o[1], o[2].reshape(pc), o[3].reshape(pc), o[4].reshape(pw), o[5].reshape(pw),
-            o[6].reshape(pc3), o[7].reshape(pc), o[8], o[9].reshape(pc), o[10].reshape(pc),
-            o[11].reshape(pc), o[12].reshape(pc), o[13].reshape(pc), o[14].reshape(pc),
-            o[15].reshape(pw3), o[16].reshape(pw), o[17].reshape(pw), o[18].reshape(pw), o[19].reshape(pw),
-            o[20].reshape(pw), o[21].reshape(pw), o[22].reshape(pw), o[23], o[24], o[25], o[26])
+    adjoint(*state_at(args, b, like, n_p, n_col, n_wall), *operands(args, b, like, n_p, n_col, n_wall),
+            *results_at(args, N_ARGS, b, like, n_p, n_col, n_wall), *floats_at(rets, 0, b, like, n_p, n_col, n_wall))
 
 
 @njit(cache=True)

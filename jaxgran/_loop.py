@@ -11,8 +11,8 @@ import numpy as np
 from numba import carray, cfunc, njit, prange, types
 from numba.core.extending import intrinsic
 
-__all__ = ["solve", "impulse", "operands", "frame_buffers", "make_handler", "threads_safe", "start_threads",
-           "N_ARGS", "N_RETS", "N_CONSTS"]
+__all__ = ["solve", "replay", "impulse", "max_slope", "operands", "floats_at", "results_at", "state_at",
+           "frame_buffers", "make_handler", "threads_safe", "start_threads", "N_ARGS", "N_RETS", "N_CONSTS"]
 
 N_ARGS, N_RETS, N_CONSTS = 36, 11, 9
 """The FFI call's operands and results, in the order of ``_native._ffi_operands``, and the
@@ -57,6 +57,12 @@ NV = 20
 def impulse(p_n, p_t, nx, ny):
     """The impulse vector P_n n + P_t t of a contact (t = (-n_y, n_x))."""
     return p_n * nx - p_t * ny, p_n * ny + p_t * nx
+
+
+@njit(inline="always")
+def max_slope(a, b, zero, half, one):
+    """d max(a, b) / da as JAX takes it: 1, 0, or half at a tie (the derivative loops')."""
+    return one if a > b else (zero if a < b else half)
 
 
 @njit(inline="always")
@@ -115,6 +121,59 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
     out_swept[0] = swept
     return fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at
 
+
+
+@njit(cache=True, error_model="numpy")
+def replay(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
+           tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
+           inv_m, inv_i, mu, mu_w, consts, sweeps, friction):
+    """``solve`` on copies of the start state, with its log: what the derivative loops
+    (``_adjoint``, ``_tangents``) walk.  Returns ``solve``'s listing and log, and the
+    walls' impulses the sweeps leave (a listed pair's are in its row)."""
+    pn, pt, wpn, wpt = pn0.copy(), pt0.copy(), wpn0.copy(), wpt0.copy()
+    res, k, swept = np.empty(1, vel0.dtype), np.empty(1, np.int32), np.empty(1, np.int32)
+    out = solve(vel0.copy(), omg0.copy(), np.zeros_like(vel0), np.zeros_like(vel0), pn, pt, wpn, wpt, partner, valid,
+                near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn,
+                w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, sweeps, friction, res,
+                k, swept, True)
+    return out + (wpn, wpt)
+
+
+@njit(cache=True)
+def floats_at(ptrs, k0, b, like, n_p, n_col, n_wall):
+    """Member b of buffers k0 .. k0 + 26, shaped as the call's floating operands (``floats``
+    in ``_native.gauss_seidel``: mu and mu_wall as arrays of one)."""
+    cn, cw = n_col * n_p, n_wall * n_p
+    pc, pw = (n_col, n_p), (n_wall, n_p)
+    f = lambda k, size: member(ptrs, k0 + k, b, size, like)
+    return (f(0, 2 * n_p).reshape((n_p, 2)), f(1, n_p), f(2, cn).reshape(pc), f(3, cn).reshape(pc),
+            f(4, cw).reshape(pw), f(5, cw).reshape(pw), f(6, 2 * cn).reshape((n_col, n_p, 2)), f(7, cn).reshape(pc),
+            f(8, n_p), f(9, cn).reshape(pc), f(10, cn).reshape(pc), f(11, cn).reshape(pc), f(12, cn).reshape(pc),
+            f(13, cn).reshape(pc), f(14, cn).reshape(pc), f(15, 2 * cw).reshape((n_wall, n_p, 2)),
+            f(16, cw).reshape(pw), f(17, cw).reshape(pw), f(18, cw).reshape(pw), f(19, cw).reshape(pw),
+            f(20, cw).reshape(pw), f(21, cw).reshape(pw), f(22, cw).reshape(pw), f(23, n_p), f(24, n_p), f(25, 1),
+            f(26, 1))
+
+
+@njit(cache=True)
+def results_at(ptrs, k0, b, like, n_p, n_col, n_wall):
+    """Member b of buffers k0 .. k0 + 7, shaped as the sweeps' floating results (vel,
+    omega, v_split, pn, pt, wall_pn, wall_pt, shift)."""
+    cn, cw = n_col * n_p, n_wall * n_p
+    f = lambda k, size: member(ptrs, k0 + k, b, size, like)
+    return (f(0, 2 * n_p).reshape((n_p, 2)), f(1, n_p), f(2, 2 * n_p).reshape((n_p, 2)),
+            f(3, cn).reshape((n_col, n_p)), f(4, cn).reshape((n_col, n_p)), f(5, cw).reshape((n_wall, n_p)),
+            f(6, cw).reshape((n_wall, n_p)), f(7, 2 * n_p).reshape((n_p, 2)))
+
+
+@njit(cache=True)
+def state_at(ptrs, b, like, n_p, n_col, n_wall):
+    """Member b of the call's first six operands, the start state (vel, omega, pn, pt,
+    wall_pn, wall_pt)."""
+    cn, cw = n_col * n_p, n_wall * n_p
+    return (member(ptrs, 0, b, 2 * n_p, like).reshape((n_p, 2)), member(ptrs, 1, b, n_p, like),
+            member(ptrs, 2, b, cn, like).reshape((n_col, n_p)), member(ptrs, 3, b, cn, like).reshape((n_col, n_p)),
+            member(ptrs, 4, b, cw, like).reshape((n_wall, n_p)), member(ptrs, 5, b, cw, like).reshape((n_wall, n_p)))
 
 
 @njit(cache=True, error_model="numpy")

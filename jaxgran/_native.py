@@ -117,8 +117,6 @@ def _compiling(name):
 
 
 _target = functools.partial(registered, "gauss_seidel")
-_vjp_target = functools.partial(registered, "vjp")
-_jvp_target = functools.partial(registered, "jvp")
 
 
 @functools.cache
@@ -226,14 +224,19 @@ _tangent_p.multiple_results = True
 _N_FLOATS, _N_OTHERS = 27, 7
 
 
-def _tangent(*ops, static, lead):
+def _derivative_call(kind, out, ops, extra, static, lead):
+    """The FFI call of the tangent ("jvp") or reverse ("vjp") sweeps: the sweeps' operands
+    ``ops`` (floats, then others), then ``extra``; the batched handler when ``lead``."""
     floats, others = ops[:_N_FLOATS], ops[_N_FLOATS:_N_FLOATS + _N_OTHERS]
-    dfloats = [jnp.asarray(d, f.dtype) for d, f in zip(ops[_N_FLOATS + _N_OTHERS:], floats)]
-    vel = floats[0]
+    dtype = floats[0].dtype
+    target = _batched_target(kind, dtype) if lead else registered(kind, dtype)
+    return jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")(*_ffi_operands(floats, others, static), *extra)
+
+
+def _tangent(*ops, static, lead):
+    dfloats = [jnp.asarray(d, f.dtype) for d, f in zip(ops[_N_FLOATS + _N_OTHERS:], ops[:_N_FLOATS])]
     out = tuple(jax.ShapeDtypeStruct(a.shape, a.dtype) for a in _tangent_abstract(*ops, static=static, lead=lead))
-    target = _batched_target("jvp", vel.dtype) if lead else _jvp_target(vel.dtype)
-    return list(jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")(*_ffi_operands(floats, others, static),
-                                                                          *dfloats))
+    return list(_derivative_call("jvp", out, ops, dfloats, static, lead))
 
 
 def _tangent_abstract(*ops, static, lead):
@@ -242,12 +245,9 @@ def _tangent_abstract(*ops, static, lead):
 
 
 def _tangent_transpose(cts, *ops, static, lead):
-    floats, others = ops[:_N_FLOATS], ops[_N_FLOATS:_N_FLOATS + _N_OTHERS]
-    vel, omg, pn, pt, w_pn, w_pt = floats[:6]
     cts = [ad.instantiate_zeros(ct) for ct in cts]
-    out = tuple(jax.ShapeDtypeStruct(f.shape, f.dtype) for f in floats)
-    target = _batched_target("vjp", vel.dtype) if lead else _vjp_target(vel.dtype)
-    grads = jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")(*_ffi_operands(floats, others, static), *cts)
+    out = tuple(jax.ShapeDtypeStruct(f.shape, f.dtype) for f in ops[:_N_FLOATS])
+    grads = _derivative_call("vjp", out, ops, cts, static, lead)
     return [None] * (_N_FLOATS + _N_OTHERS) + list(grads)
 
 

@@ -16,7 +16,8 @@ import numpy as np
 from numba import carray, cfunc, njit, prange
 
 from ._loop import (F32, F64, GAP, I64, IMN, MI, MN, MP, MT, N_ARGS, NX, NY, PN, PT, RI, RP, II, IP, SIGNATURE, TN,
-                    TOI, TT, UN0, frame_buffers, impulse, member, operands, pointer, sizes, solve, start_threads)
+                    TOI, TT, UN0, floats_at, frame_buffers, impulse, max_slope, operands, pointer, replay, results_at,
+                    sizes, start_threads, state_at)
 
 __all__ = ["tangent", "make_handler", "N_JVP_ARGS", "N_JVP_RETS"]
 
@@ -24,12 +25,6 @@ N_JVP_ARGS, N_JVP_RETS = N_ARGS + 27, 8
 """Operands: the forward call's, then the tangents of its floating operands in their order
 (``floats`` in ``_native.gauss_seidel``).  Results: the tangents of its results vel, omega,
 v_split, pn, pt, wall_pn, wall_pt, shift."""
-
-
-@njit(inline="always")
-def _w(a, b, zero, half, one):
-    """d max(a, b) / da as JAX takes it: 1, 0, or half at a tie."""
-    return one if a > b else (zero if a < b else half)
 
 
 @njit(inline="always")
@@ -42,16 +37,16 @@ def _impulse_dot(p_n, p_t, nx, ny, d_pn, d_pt, d_nx, d_ny):
 @njit(inline="always")
 def _clip_dot(d_b, d_bound, big_b, m1, bound, zero, half, one):
     """The tangent of min(max(B, -bound), bound) (``jnp.clip``; m1 = max(B, -bound))."""
-    w2 = _w(big_b, -bound, zero, half, one)
+    w2 = max_slope(big_b, -bound, zero, half, one)
     d_m1 = w2 * d_b - (one - w2) * d_bound
-    w1 = _w(bound, m1, zero, half, one)
+    w1 = max_slope(bound, m1, zero, half, one)
     return w1 * d_m1 + (one - w1) * d_bound
 
 
 @njit(inline="always")
 def _split_dot(d_g, big_g, relax, inv_dt, zero, half, one):
     """The tangent of the correction's target -(max(G, 0) + relax min(G, 0)) / dt."""
-    return -(_w(big_g, zero, zero, half, one) + relax * _w(zero, big_g, zero, half, one)) * inv_dt * d_g
+    return -(max_slope(big_g, zero, zero, half, one) + relax * max_slope(zero, big_g, zero, half, one)) * inv_dt * d_g
 
 
 @njit(cache=True, error_model="numpy")
@@ -62,17 +57,15 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             d_wn, d_wgap, d_wimn, d_wimt, d_wtn, d_wtt, d_wtau, d_wun0, d_im, d_ii, d_mu, d_muw,
             t_vel, t_omg, t_vs, t_pn, t_pt, t_wpn, t_wpt, t_shift):
     """One member: from the tangents ``d_*`` of ``solve``'s floating operands (in its
-    order), the tangents ``t_*`` of its results (velocities, spins, split velocities,
-    pair and wall impulses, the impacts' shift)."""
+    order; those of mu and mu_wall arrays of one), the tangents ``t_*`` of its results
+    (velocities, spins, split velocities, pair and wall impulses, the impacts' shift)."""
     zero, half_dt, relax, inv_dt, half, one = consts[0], consts[1], consts[3], consts[6], consts[7], consts[8]
     n_col, n_p = partner.shape
-    vel, omg, vs = vel0.copy(), omg0.copy(), np.zeros_like(vel0)
-    pn, pt, wpn, wpt = pn0.copy(), pt0.copy(), wpn0.copy(), wpt0.copy()
-    res, k, swept = np.empty(1, vel0.dtype), np.empty(1, np.int32), np.empty(1, np.int32)
-    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at = solve(
-        vel, omg, vs, np.zeros_like(vel0), pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt,
-        tn, tt, impact, tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
-        inv_m, inv_i, mu, mu_w, consts, sweeps, friction, res, k, swept, True)
+    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at, wpn, wpt = replay(
+        vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau,
+        un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu,
+        mu_w, consts, sweeps, friction)
+    d_mu, d_muw = d_mu[0], d_muw[0]
     mv, mo, mw = fv.shape[0], fo.shape[0], wj.shape[0]
     dtype = vel0.dtype
     col_v, col_o = np.empty(mv, np.int32), np.empty(mo, np.int32)
@@ -131,7 +124,7 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             tun = tdvx * nx + tdvy * ny + dvx * dnx + dvy * dny
             big_a = p_n + (r[TN] - un) * mn
             pn_new = max(big_a, zero)
-            tpn_new = _w(big_a, zero, zero, half, one) * (tpn_old + (d_tn[c, i] - tun) * mn + (r[TN] - un) * dmn)
+            tpn_new = max_slope(big_a, zero, zero, half, one) * (tpn_old + (d_tn[c, i] - tun) * mn + (r[TN] - un) * dmn)
             pt_new, tpt_new = p_t, tpt_old
             if friction:
                 ut = (dvx * -ny + dvy * nx) - (ri * wi_ + rp * wp_)
@@ -154,7 +147,7 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             tsn = (t_vs[i, 0] - t_vs[p, 0]) * nx + (t_vs[i, 1] - t_vs[p, 1]) * ny + dsx * dnx + dsy * dny
             big_q = q_old + (split - sn) * mn
             dq = max(big_q, zero) - q_old
-            tq_new = _w(big_q, zero, zero, half, one) * (tq_old + (tsplit - tsn) * mn + (split - sn) * dmn)
+            tq_new = max_slope(big_q, zero, zero, half, one) * (tq_old + (tsplit - tsn) * mn + (split - sn) * dmn)
             tdq = tq_new - tq_old
             t_vs[i, 0] += (tdq * mi + dq * d_im[i]) * nx + dq * mi * dnx
             t_vs[i, 1] += (tdq * mi + dq * d_im[i]) * ny + dq * mi * dny
@@ -206,7 +199,7 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             big_q = q_old + (split - sn) * mn
             dq = max(big_q, zero) - q_old
             tq_old = tqo[s]
-            tq_new = _w(big_q, zero, zero, half, one) * (tq_old + (tsplit - tsn) * mn + (split - sn) * dmn)
+            tq_new = max_slope(big_q, zero, zero, half, one) * (tq_old + (tsplit - tsn) * mn + (split - sn) * dmn)
             tdq = tq_new - tq_old
             mi, mp = inv_m[i], inv_m[p]
             t_vs[i, 0] += (tdq * mi + dq * d_im[i]) * nx + dq * mi * dnx
@@ -228,7 +221,7 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             tun = tvx * nx + tvy * ny + vx * dnx + vy * dny
             big_a = p_n + (w_tn[j, i] - un) / imn
             pn_new = max(big_a, zero)
-            tpn_new = _w(big_a, zero, zero, half, one) * (
+            tpn_new = max_slope(big_a, zero, zero, half, one) * (
                 tpn_old + (d_wtn[j, i] - tun) / imn - (w_tn[j, i] - un) * dimn / (imn * imn))
             pt_new, tpt_new = p_t, tpt_old
             if friction:
@@ -256,7 +249,7 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             tsn = t_vs[i, 0] * nx + t_vs[i, 1] * ny + vsx * dnx + vsy * dny
             big_q = q_old + (split - sn) / imn
             dq = max(big_q, zero) - q_old
-            tq_new = _w(big_q, zero, zero, half, one) * (tq_old + (tsplit - tsn) / imn
+            tq_new = max_slope(big_q, zero, zero, half, one) * (tq_old + (tsplit - tsn) / imn
                                                          - (split - sn) * dimn / (imn * imn))
             tdq = tq_new - tq_old
             t_vs[i, 0] += (tdq * mi + dq * d_im[i]) * nx + dq * mi * dnx
@@ -321,24 +314,8 @@ def _finish_dot(fv, iv, col_v, v_end, wj, wi, impact, wpn, wpt, w_n, w_impact, w
 @njit(cache=True)
 def _member(args, rets, like, b, n_p, n_col, n_wall):
     """Member b of the batch."""
-    cn, cw = n_col * n_p, n_wall * n_p
-    pc, pw, pv, pc3, pw3 = (n_col, n_p), (n_wall, n_p), (n_p, 2), (n_col, n_p, 2), (n_wall, n_p, 2)
-    lengths = (2 * n_p, n_p, cn, cn, cw, cw, 2 * cn, cn, n_p, cn, cn, cn, cn, cn, cn,
-               2 * cw, cw, cw, cw, cw, cw, cw, cw, n_p, n_p, 1, 1)
-    d = [member(args, N_ARGS + m, b, lengths[m], like) for m in range(27)]
-    tangent(member(args, 0, b, 2 * n_p, like).reshape(pv), member(args, 1, b, n_p, like),
-            member(args, 2, b, cn, like).reshape(pc), member(args, 3, b, cn, like).reshape(pc),
-            member(args, 4, b, cw, like).reshape(pw), member(args, 5, b, cw, like).reshape(pw),
-            *operands(args, b, like, n_p, n_col, n_wall),
-            d[0].reshape(pv), d[1], d[2].reshape(pc), d[3].reshape(pc), d[4].reshape(pw), d[5].reshape(pw),
-            d[6].reshape(pc3), d[7].reshape(pc), d[8], d[9].reshape(pc), d[10].reshape(pc), d[11].reshape(pc),
-            d[12].reshape(pc), d[13].reshape(pc), d[14].reshape(pc), d[15].reshape(pw3), d[16].reshape(pw),
-            d[17].reshape(pw), d[18].reshape(pw), d[19].reshape(pw), d[20].reshape(pw), d[21].reshape(pw),
-            d[22].reshape(pw), d[23], d[24], d[25][0], d[26][0],
-            member(rets, 0, b, 2 * n_p, like).reshape(pv), member(rets, 1, b, n_p, like),
-            member(rets, 2, b, 2 * n_p, like).reshape(pv), member(rets, 3, b, cn, like).reshape(pc),
-            member(rets, 4, b, cn, like).reshape(pc), member(rets, 5, b, cw, like).reshape(pw),
-            member(rets, 6, b, cw, like).reshape(pw), member(rets, 7, b, 2 * n_p, like).reshape(pv))
+    tangent(*state_at(args, b, like, n_p, n_col, n_wall), *operands(args, b, like, n_p, n_col, n_wall),
+            *floats_at(args, N_ARGS, b, like, n_p, n_col, n_wall), *results_at(rets, 0, b, like, n_p, n_col, n_wall))
 
 
 @njit(cache=True)

@@ -48,9 +48,10 @@ def tangents(args, seed=2):
 
 
 @functools.lru_cache(maxsize=None)
-def forward_mode(kernel, friction=True, n=None):
-    scene, _, state = released_pile() if n is None else small_pile(n)
-    return jax.jit(lambda a, t: jax.jvp(lambda *x: step_outputs(scene, state, kernel, friction)(*x), a, t))
+def forward_mode(kernel, friction=True, case="released"):
+    """The compiled forward mode of ``step_outputs`` on one of ``CASES``: (args, tangents) -> (out, tangents)."""
+    scene, _, state = CASES[case]()
+    return jax.jit(lambda a, t: jax.jvp(step_outputs(scene, state, kernel, friction), a, t))
 
 
 def assert_tangents_agree(t_numba, t_xla, rel):
@@ -106,7 +107,7 @@ def test_tangent_sweeps_equal_forward_mode_in_float64(x64):
     args = primals(state, jnp.float64)
     assert args[0].dtype == jnp.float64
     t = tangents(args)
-    (_, t_numba), (_, t_xla) = forward_mode("numba", n=200)(args, t), forward_mode("xla", n=200)(args, t)
+    (_, t_numba), (_, t_xla) = forward_mode("numba", case="small")(args, t), forward_mode("xla", case="small")(args, t)
     assert_tangents_agree(t_numba, t_xla, rel=1e-10)
 
 
@@ -126,15 +127,14 @@ def column():
 
 
 def test_lasting_wall_contacts_have_the_vectorised_tangent():
-    scene, _, state = column()
-    args = primals(state)
+    args = primals(column()[2])
     t = tangents(args, seed=5)
-    out = {}
-    for kernel in ("numba", "xla"):
-        f = step_outputs(scene, state, kernel)
-        out[kernel] = jax.jit(lambda a, t_, f=f: jax.jvp(lambda *x: f(*x), a, t_))(args, t)[1]
-    assert float(jnp.max(jnp.abs(out["numba"][5]))) > 0 and float(jnp.max(jnp.abs(out["numba"][6]))) > 0
-    assert_tangents_agree(out["numba"], out["xla"], rel=1e-4)
+    (_, t_numba), (_, t_xla) = (forward_mode(k, case="column")(args, t) for k in ("numba", "xla"))
+    assert float(jnp.max(jnp.abs(t_numba[5]))) > 0 and float(jnp.max(jnp.abs(t_numba[6]))) > 0
+    assert_tangents_agree(t_numba, t_xla, rel=1e-4)
+
+
+CASES = {"released": released_pile, "small": lambda: small_pile(200), "column": column}
 
 
 def test_the_forward_derivative_of_a_vmapped_run_is_each_members_own():
