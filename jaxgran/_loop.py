@@ -74,18 +74,28 @@ def _push(a, i, p, mi, mp, ix, iy):
     a[p, 1] = a[p, 1] - mp * iy
 
 
-@njit(inline="always")
-def wake(i, moved, live, order, n_live, start, slot_of, mv):
-    """Particle i has moved: its waiting slots join their colours' live lists (ids below
-    ``mv``: the velocity solve's, list 0; the others: the correction's alone, list 1)."""
-    moved[i] = 1
+@njit(cache=True)
+def rouse(i, bound, k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv):
+    """Particle i has changed, by ``bound`` in all, in sweep k (``_sweeps``): its sleeping
+    slots whose limit at i that exceeds join their colours' live lists (ids below ``mv``:
+    the velocity solve's, list 0; the others: the correction's alone, list 1), for good
+    (``restless``) if they slept less than a sweep.  Returns the least limit at i of those
+    that sleep on."""
+    least = np.inf
     for c in range(slot_of.shape[0]):
         s = slot_of[c, i]
-        if s >= 0 and live[s] == 0:
-            live[s] = 1
-            kind = 0 if s < mv else 1
-            order[start[kind, c] + n_live[kind, c]] = s
-            n_live[kind, c] += 1
+        if s >= 0 and asleep[s] != 0:
+            at = limit[s, 0] if (iv[s, 0] if s < mv else io[s - mv, 0]) == i else limit[s, 1]
+            if bound > at:
+                asleep[s] = 0
+                if k - slept_at[s] <= 1:
+                    restless[s] = 1
+                kind = 0 if s < mv else 1
+                order[start[kind, c] + n_live[kind, c]] = s
+                n_live[kind, c] += 1
+            else:
+                least = min(least, at)
+    return least
 
 @njit(cache=True, error_model="numpy")
 def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
@@ -108,10 +118,9 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
     fv, iv, ln, v_end, n_end, wj, wi, touched = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt,
                                                          impact, tau, un0, w_near, inv_m, inv_i, pn, pt, half_dt, zero)
     _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, friction, zero)
-    fo, io, moved, live, n_live, start, order, slot_of, swept = _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n,
-                                                                      gap, un0, inv_mn, touched, friction, half_dt,
-                                                                      zero)
-    res, k, log, log_at = _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved, live, n_live,
+    fo, io, live, n_live, start, order, slot_of, swept = _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap,
+                                                               un0, inv_mn, touched, friction, half_dt, zero)
+    res, k, log, log_at = _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, live, n_live,
                                   start, order, slot_of, w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt,
                                   w_impact, w_tau, w_un0, radius, inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
                                   record)
@@ -270,12 +279,11 @@ def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touc
     # whose predicted end gap is strictly open; a candidate of the overlap correction
     # alone whose predicted gap is open.  Most listed pairs of a falling pile are such
     # neighbours within the skin.  An impulse that reaches one of its particles
-    # ("moved") makes it live -- exactly what the full pass would compute.
+    # makes it live (``_sweeps``) -- exactly what the full pass would compute.
     # ``slot_of[c, i]``: particle i's slot in colour c (-1: none; ids from ``mv`` on:
     # the correction's alone), ``order``: the live lists (``start``), ``n_live``: their lengths.
     fo = np.empty((mn, 6), vel.dtype)
     io = np.empty((mn, 2), np.int32)
-    moved = np.zeros(n_p, np.uint8)
     live = np.zeros(mv + mn, np.uint8)
     n_live = np.zeros((2, n_col), np.int32)
     start = np.empty((2, n_col), np.int32)
@@ -319,16 +327,17 @@ def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touc
     swept = 0
     for i in range(n_p):
         swept += touched[i]
-    return fo, io, moved, live, n_live, start, order, slot_of, swept
+    return fo, io, live, n_live, start, order, slot_of, swept
 
 
 @njit(cache=True, error_model="numpy")
-def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved, live, n_live, start, order,
+def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, live, n_live, start, order,
             slot_of, w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m, inv_i,
             mu, mu_w, consts, sweeps, friction, record):
     """``solve``'s sweeps (and with ``record`` their log): (residual, sweeps done, log, log_at)."""
     zero, half_dt, relax, tol, inf, inv_dt = consts[0], consts[1], consts[3], consts[4], consts[5], consts[6]
     n_col = v_end.shape[0] - 1
+    n_p = vel.shape[0]
     mv, mn, mw = fv.shape[0], fo.shape[0], wj.shape[0]
     qw = np.zeros(mw, vel.dtype)
     # the log: per update, what it started from (kind 0 wall, 1 pair, 2 correction
@@ -340,12 +349,55 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
     log_at = np.empty((n_log, 2), np.int32)
     e = 0
 
+    # Sleeping slots.  A visit of a wall or of a candidate of the overlap correction alone
+    # that leaves its impulses and correction at zero through strict clips (P_n, P_t, q = 0
+    # before and after, each clip's argument nonzero) changes nothing, and its derivative is
+    # the identity.  The slot then sleeps, unvisited and unlogged, while its next visits
+    # would do the same: while its particles' motion since cannot close half of the margins
+    # its clips had, s_n = u_n - target_n and s_q = v_split,n - split (m/s; the split moves
+    # by at most ``c_split`` |du_n|), less the round-off of the updates a particle can take
+    # in a step (``rsv``); a margin not resolved above the round-off of its terms
+    # (``fine``) keeps the slot awake.  A correction candidate leaves its colour's live
+    # list: ``moved[i]`` bounds particle i's motion from above (its changes' |dv|_1,
+    # weighted ``w_v``, plus |dv_split|_1, summed while i has sleeping slots), each sleeping
+    # slot has a ``limit`` on it at each end, and a change of i past ``next_at[i]``, the
+    # least of those at i, wakes the slots past theirs (``rouse``), for good if they slept
+    # less than a sweep (``restless``: no slot churns).  A pair of the velocity solve that
+    # waits (``_live``) is asleep from the start with no budget: any change of its
+    # particles wakes it.  A wall slot keeps its place in the listing (a particle's walls
+    # are visited in order) and is skipped while its particle's velocities, against those
+    # it fell asleep at (``ref_w``), stay within the budget.  Most of a falling pile's
+    # correction candidates and walls sleep; the pairs of the velocity solve, once awake,
+    # are mostly the contacts at work (docs/performance.md, session 20).
+    ulp = np.finfo(vel.dtype).eps
+    fine = 64 * ulp
+    c_split = 0.5 * max(1.0, relax)
+    w_v = 1.0 + c_split                 # the velocity's weight in ``moved``
+    moved = np.zeros(n_p)
+    rsv = sweeps * (n_col + w_n.shape[0]) * ulp     # the round-off of the updates a particle can take
+    next_at = np.full(n_p, np.inf)
+    asleep = np.zeros(mv + mn, np.uint8)
+    slept_at = np.full(mv + mn, -2, np.int32)      # the sweep a slot fell asleep in
+    restless = np.zeros(mv + mn, np.uint8)
+    limit = np.empty((mv + mn, 2))
+    for s in range(mv + mn):
+        if live[s] == 0:
+            i, p = (iv[s, 0], iv[s, 1]) if s < mv else (io[s - mv, 0], io[s - mv, 1])
+            asleep[s] = 1
+            limit[s, 0] = limit[s, 1] = next_at[i] = next_at[p] = 0.0
+    asleep_w = np.zeros(mw, np.uint8)
+    limit_w = np.zeros(mw)
+    ref_w = np.empty((mw, 4), vel.dtype)
+
     res = inf
     k = 0
     while k < sweeps and (tol <= zero or res >= tol):
         res = zero
         for s in range(mw):
             j, i = wj[s], wi[s]
+            if asleep_w[s] != 0 and (w_v * (abs(vel[i, 0] - ref_w[s, 0]) + abs(vel[i, 1] - ref_w[s, 1]))
+                                     + abs(vs[i, 0] - ref_w[s, 2]) + abs(vs[i, 1] - ref_w[s, 3])) <= limit_w[s]:
+                continue
             nx, ny = w_n[j, i, 0], w_n[j, i, 1]
             un = vel[i, 0] * nx + vel[i, 1] * ny
             p_n, p_t = wpn[j, i], wpt[j, i]
@@ -356,12 +408,16 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                 g[5], g[6], g[7] = p_n, p_t, qw[s]
                 log_at[e, 0], log_at[e, 1] = 0, s
                 e += 1
-            pn_new = max(p_n + (w_tn[j, i] - un) / imn, zero)
+            trial_n = p_n + (w_tn[j, i] - un) / imn
+            pn_new = max(trial_n, zero)
             pt_new = p_t
+            strict = w_valid[j, i] == 0 or trial_n < zero
             if friction:
                 ut = (vel[i, 0] * -ny + vel[i, 1] * nx) - radius[i] * omg[i]
                 bound = mu_w * pn_new
-                pt_new = min(max(p_t + (w_tt[j, i] - ut) / w_inv_mt[j, i], -bound), bound)
+                trial_t = p_t + (w_tt[j, i] - ut) / w_inv_mt[j, i]
+                pt_new = min(max(trial_t, -bound), bound)
+                strict = strict and (w_valid[j, i] == 0 or trial_t != zero)
                 if w_valid[j, i] == 0:
                     pt_new = zero
             if w_valid[j, i] == 0:
@@ -371,7 +427,9 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
             gap_end = (w_gap[j, i] + half_dt * (w_un0[j, i] + un + imn * dpn)) + toi * imn * pn_new
             split = -(max(gap_end, zero) + relax * min(gap_end, zero)) * inv_dt
             q_old = qw[s]
-            q_new = max(q_old + (split - (vs[i, 0] * nx + vs[i, 1] * ny)) / imn, zero)
+            vsn = vs[i, 0] * nx + vs[i, 1] * ny
+            trial_q = q_old + (split - vsn) / imn
+            q_new = max(trial_q, zero)
             qw[s] = q_new
             dq = (q_new - q_old) * inv_m[i]
             vs[i, 0] = vs[i, 0] + dq * nx
@@ -386,17 +444,31 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                 wpt[j, i] = pt_new
             vel[i, 0] = vel[i, 0] + inv_m[i] * ix
             vel[i, 1] = vel[i, 1] + inv_m[i] * iy
-            if (ix != zero or iy != zero or dq != zero) and moved[i] == 0:
-                wake(i, moved, live, order, n_live, start, slot_of, mv)
+            asleep_w[s] = 0
+            if ix != zero or iy != zero or dq != zero:
+                if next_at[i] < np.inf:        # only a particle with sleeping slots keeps count
+                    moved[i] += w_v * (abs(inv_m[i] * ix) + abs(inv_m[i] * iy)) + abs(dq * nx) + abs(dq * ny)
+                    if moved[i] > next_at[i]:
+                        next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+            elif strict and trial_q < zero and p_n == zero and p_t == zero and q_old == zero:
+                s_n = inf if w_valid[j, i] == 0 else un - w_tn[j, i]      # an absent wall keeps P = 0
+                s_q = vsn - split
+                asleep_w[s] = 1
+                ref_w[s, 0], ref_w[s, 1], ref_w[s, 2], ref_w[s, 3] = vel[i, 0], vel[i, 1], vs[i, 0], vs[i, 1]
+                limit_w[s] = 0.0
+                if (s_n > fine * (abs(vel[i, 0]) + abs(vel[i, 1]) + abs(w_tn[j, i])) and
+                        s_q > fine * (abs(vs[i, 0]) + abs(vs[i, 1]) + abs(split) + abs(w_gap[j, i]) * inv_dt
+                                      + half_dt * inv_dt * (abs(w_un0[j, i]) + abs(un)))):
+                    limit_w[s] = 0.5 * min(s_n, s_q)
             wpn[j, i] = pn_new
             res = max(res, r)
         for c in range(n_col):
             if record and k == 0:
                 for s in range(v_end[c], v_end[c + 1]):
-                    if live[s] == 0:
+                    if asleep[s] != 0:          # none of this colour has been visited yet: waiting
                         log_at[e, 0], log_at[e, 1] = 3, s
                         e += 1
-            # a colour is a matching: its updates wake no slot of its own; with all its
+            # a colour is a matching: its updates rouse no slot of its own; with all its
             # pairs live (a dense pile) the live list is the listing itself, read in order
             every = n_live[0, c] == v_end[c + 1] - v_end[c]
             for h in range(start[0, c], start[0, c] + n_live[0, c]):
@@ -448,17 +520,23 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                 vel[p, 0] = vel[p, 0] + r[MP] * -ix
                 vel[p, 1] = vel[p, 1] + r[MP] * -iy
                 if ix != zero or iy != zero or dq != zero:
-                    if moved[i] == 0:
-                        wake(i, moved, live, order, n_live, start, slot_of, mv)
-                    if moved[p] == 0:
-                        wake(p, moved, live, order, n_live, start, slot_of, mv)
+                    if next_at[i] < np.inf:        # only a particle with sleeping slots keeps count
+                        moved[i] += w_v * (abs(r[MI] * ix) + abs(r[MI] * iy)) + abs(dqi * nx) + abs(dqi * ny)
+                        if moved[i] > next_at[i]:
+                            next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                    if next_at[p] < np.inf:
+                        moved[p] += w_v * (abs(r[MP] * ix) + abs(r[MP] * iy)) + abs(dqp * nx) + abs(dqp * ny)
+                        if moved[p] > next_at[p]:
+                            next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
                 r[PN] = pn_new
                 res = max(res, rs)
             # candidates of the overlap correction alone: no impulse of the velocity
             # solve (dpn = 0, no impact), so gap_end reduces to the start gap moved by
             # the mean normal velocity, exactly as in ``_solver._pass``
+            kept = start[1, c]
             for h in range(start[1, c], start[1, c] + n_live[1, c]):
-                s = order[h] - mv
+                z = order[h]
+                s = z - mv
                 i, p = io[s, 0], io[s, 1]
                 r = fo[s]
                 nx, ny = r[0], r[1]
@@ -472,13 +550,11 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                 gap_end = r[2] + half_dt * (r[3] + un)
                 split = -(max(gap_end, zero) + relax * min(gap_end, zero)) * inv_dt
                 q_old = r[5]
-                q_new = max(q_old + (split - ((vs[i, 0] - vs[p, 0]) * nx + (vs[i, 1] - vs[p, 1]) * ny)) * r[4],
-                            zero)
+                dsx, dsy = vs[i, 0] - vs[p, 0], vs[i, 1] - vs[p, 1]
+                vsn = dsx * nx + dsy * ny
+                trial_q = q_old + (split - vsn) * r[4]
+                q_new = max(trial_q, zero)
                 if q_new != q_old:
-                    if moved[i] == 0:
-                        wake(i, moved, live, order, n_live, start, slot_of, mv)
-                    if moved[p] == 0:
-                        wake(p, moved, live, order, n_live, start, slot_of, mv)
                     r[5] = q_new
                     dq = q_new - q_old
                     dqi, dqp = dq * inv_m[i], dq * inv_m[p]
@@ -486,6 +562,32 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, moved,
                     vs[i, 1] = vs[i, 1] + dqi * ny
                     vs[p, 0] = vs[p, 0] + dqp * -nx
                     vs[p, 1] = vs[p, 1] + dqp * -ny
+                    if next_at[i] < np.inf:
+                        moved[i] += abs(dqi * nx) + abs(dqi * ny)
+                        if moved[i] > next_at[i]:
+                            next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                    if next_at[p] < np.inf:
+                        moved[p] += abs(dqp * nx) + abs(dqp * ny)
+                        if moved[p] > next_at[p]:
+                            next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                elif q_old == zero and trial_q < zero and restless[z] == 0:     # no velocity impulse: no margin on u_n
+                    s_q = vsn - split
+                    if s_q > fine * (abs(dsx) + abs(dsy) + abs(split) + abs(r[2]) * inv_dt
+                                     + half_dt * inv_dt * (abs(r[3]) + abs(un))):
+                        half = 0.25 * s_q
+                        b_i = (half - rsv * (w_v * (abs(vel[i, 0]) + abs(vel[i, 1])) + abs(vs[i, 0]) + abs(vs[i, 1])))
+                        b_p = (half - rsv * (w_v * (abs(vel[p, 0]) + abs(vel[p, 1])) + abs(vs[p, 0]) + abs(vs[p, 1])))
+                        if b_i > 0 and b_p > 0:
+                            asleep[z] = 1
+                            slept_at[z] = k
+                            limit[z, 0] = moved[i] + b_i / (1 + rsv)
+                            limit[z, 1] = moved[p] + b_p / (1 + rsv)
+                            next_at[i] = min(next_at[i], limit[z, 0])
+                            next_at[p] = min(next_at[p], limit[z, 1])
+                            continue
+                order[kept] = z
+                kept += 1
+            n_live[1, c] = kept - start[1, c]
         k += 1
     return res, k, log[:e], log_at[:e]
 

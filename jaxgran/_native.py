@@ -48,7 +48,7 @@ from jax.interpreters import ad, batching, mlir
 
 from ._solver import Contacts, Solution, inverse_masses
 
-__all__ = ["gauss_seidel", "kernel_for", "registered"]
+__all__ = ["gauss_seidel", "kernel_operands", "kernel_for", "registered"]
 
 
 def kernel_for(solver) -> str:
@@ -134,6 +134,17 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
     """``_solver.gauss_seidel`` (without ``accelerate``) by the compiled loop, from the free
     velocities and spins ``vel``, ``omg`` (the warm start ``warm`` not yet applied); its
     ``Solution`` with ``shift`` (``swept``: the particles with a listed contact)."""
+    floats, others, static = kernel_operands(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol,
+                                             friction, relax, dt)
+    v, om, vs, pn, pt, w_pn, w_pt, res, k, swept, shift = _kernel(floats, others, static)
+    if walls is None:
+        w_pn, w_pt = warm[2], warm[3]
+    return Solution(v, om, vs, (pn, pt, w_pn, w_pt), res, k, swept, shift)
+
+
+def kernel_operands(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
+    """(floats, others, static): ``gauss_seidel``'s arguments as the loop takes them (in
+    ``_ffi_operands``' order; a scene without walls gets empty wall slots)."""
     dtype = vel.dtype
     n_p = vel.shape[0]
     inv_m, inv_i = inverse_masses(mass, radius, q)
@@ -155,10 +166,7 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
     others = (c.partner.astype(jnp.int32), flag(c.valid), flag(c.near), flag(c.impact), flag(w.valid), flag(w.near),
               flag(w.impact))
     static = (int(sweeps), float(tol), bool(friction), float(relax), float(dt))
-    v, om, vs, pn, pt, w_pn, w_pt, res, k, swept, shift = _kernel(floats, others, static)
-    if walls is None:
-        w_pn, w_pt = wall_pn, wall_pt
-    return Solution(v, om, vs, (pn, pt, w_pn, w_pt), res, k, swept, shift)
+    return floats, others, static
 
 
 def _ffi_operands(floats, others, static):

@@ -113,6 +113,20 @@ def test_pairs_that_wait_without_a_warm_start_have_the_vectorised_gradient():
 
 
 @pytest.mark.slow
+def test_slots_that_sleep_keep_the_vectorised_gradient():
+    # 4 ms into the fall most walls and correction candidates sleep after their first
+    # visit (``_loop._sweeps``): their skipped visits have an identity derivative
+    scene, params, state = released_pile()
+    state = jg.init_contacts(scene, jg.simulate(scene, params, state, jg.Solver(dt=DT), t_end=0.004,
+                                                progress=False)[0], jg.Solver(dt=DT))
+    args = primals(state)
+    g_numba, g_xla = (jax.jit(jax.grad(one_step(scene, state, kernel), argnums=ARGS))(*args)
+                      for kernel in ("numba", "xla"))
+    assert float(jnp.max(jnp.abs(g_numba[0]))) > 0
+    assert_gradients_agree(g_numba, g_xla, scene, state, rel=1e-4)
+
+
+@pytest.mark.slow
 def test_reverse_sweeps_equal_reverse_mode_without_friction():
     # (the default job reverses a frictionless run in the collision's closed form below)
     args = primals(released_pile()[2])

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran import _native, _solver, _step
+from jaxgran import _loop, _native, _solver, _step
 from jaxgran.scenes import box_gas, falling_pile
 
 DT = 2e-5
@@ -70,6 +70,40 @@ def test_numba_kernel_equals_the_vectorised_passes_at_the_release():
     a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
     b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
     assert float(jnp.max(a.impulses[2])) > 0          # the walls took part
+    assert_round_off(a, b)
+
+
+@functools.lru_cache(maxsize=None)
+def falling_pile_8ms():
+    """The released pile 8 ms into its fall: a few contacts at work among thousands listed."""
+    scene, params, state = released_pile()
+    state = jg.simulate(scene, params, state, jg.Solver(dt=DT, sweeps=20), t_end=0.008, progress=False)[0]
+    return scene, params, jg.init_contacts(scene, state, XLA)
+
+
+def logged_updates(args, params, scene, sweeps):
+    """The loop's updates of one step (``_loop.replay``'s log) counted by kind: walls, pairs,
+    correction alone, waiting pairs' first visits; and the listed walls."""
+    _, _, pairs, walls, warm, (v_free, omega) = args
+    ops = _native._ffi_operands(*_native.kernel_operands(v_free, omega, pairs, walls, warm, params, scene.mass,
+                                                         scene.radius, scene.q, sweeps, 0.0, True, 0.2, DT))
+    ops = [np.asarray(a) for a in ops]
+    ops = [a.view(np.uint8) if a.dtype == np.bool_ else a for a in ops]
+    out = _loop.replay(*ops[:-1], int(ops[-1][0]), bool(ops[-1][1]))
+    return np.bincount(out[9][:, 0], minlength=4), len(out[4])
+
+
+def test_slots_whose_update_cannot_change_anything_sleep_and_change_no_result():
+    scene, params, state = falling_pile_8ms()
+    args = prepared(scene, params, state, XLA)
+    # the 20th sweep's updates: the first 19 sweeps are the same in either run
+    last = logged_updates(args, params, scene, 20)[0] - logged_updates(args, params, scene, 19)[0]
+    first, n_walls = logged_updates(args, params, scene, 1)
+    assert n_walls > 50 and first[2] > 50
+    # walls and correction candidates that changed nothing are not visited again
+    assert last[0] < n_walls / 4 and last[2] < first[2] / 2
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
+    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
     assert_round_off(a, b)
 
 
