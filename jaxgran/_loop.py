@@ -118,9 +118,9 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
     fv, iv, ln, v_end, n_end, wj, wi, touched = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt,
                                                          impact, tau, un0, w_near, inv_m, inv_i, pn, pt, half_dt, zero)
     _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, friction, zero)
-    fo, io, live, n_live, start, order, slot_of, swept = _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap,
+    fo, io, asleep, n_live, start, order, slot_of, swept = _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap,
                                                                un0, inv_mn, touched, friction, half_dt, zero)
-    res, k, log, log_at = _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, live, n_live,
+    res, k, log, log_at = _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep, n_live,
                                   start, order, slot_of, w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt,
                                   w_impact, w_tau, w_un0, radius, inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
                                   record)
@@ -281,10 +281,11 @@ def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touc
     # neighbours within the skin.  An impulse that reaches one of its particles
     # makes it live (``_sweeps``) -- exactly what the full pass would compute.
     # ``slot_of[c, i]``: particle i's slot in colour c (-1: none; ids from ``mv`` on:
-    # the correction's alone), ``order``: the live lists (``start``), ``n_live``: their lengths.
+    # the correction's alone), ``order``: the live lists (``start``), ``n_live``: their lengths,
+    # ``asleep``: 1 for a waiting slot (``_sweeps`` wakes it).
     fo = np.empty((mn, 6), vel.dtype)
     io = np.empty((mn, 2), np.int32)
-    live = np.zeros(mv + mn, np.uint8)
+    asleep = np.ones(mv + mn, np.uint8)
     n_live = np.zeros((2, n_col), np.int32)
     start = np.empty((2, n_col), np.int32)
     start[0, :] = v_end[:n_col]
@@ -306,7 +307,7 @@ def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touc
             if idle:            # the update's end gap, its impulse terms zero
                 idle = r[GAP] + half_dt * (r[UN0] + un) > zero
             if not idle:
-                live[s] = 1
+                asleep[s] = 0
                 order[start[0, c] + n_live[0, c]] = s
                 n_live[0, c] += 1
     for c in range(n_col):
@@ -321,17 +322,17 @@ def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touc
             r[0], r[1], r[2], r[3], r[4], r[5] = nx, ny, gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
             un = (vel[i, 0] - vel[p, 0]) * nx + (vel[i, 1] - vel[p, 1]) * ny
             if gap[c, i] + half_dt * (un0[c, i] + un) < zero:
-                live[mv + s] = 1
+                asleep[mv + s] = 0
                 order[start[1, c] + n_live[1, c]] = mv + s
                 n_live[1, c] += 1
     swept = 0
     for i in range(n_p):
         swept += touched[i]
-    return fo, io, live, n_live, start, order, slot_of, swept
+    return fo, io, asleep, n_live, start, order, slot_of, swept
 
 
 @njit(cache=True, error_model="numpy")
-def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, live, n_live, start, order,
+def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep, n_live, start, order,
             slot_of, w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m, inv_i,
             mu, mu_w, consts, sweeps, friction, record):
     """``solve``'s sweeps (and with ``record`` their log): (residual, sweeps done, log, log_at)."""
@@ -355,12 +356,12 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, live, 
     # the identity.  The slot then sleeps, unvisited and unlogged, while its next visits
     # would do the same: while its particles' motion since cannot close half of the margins
     # its clips had, s_n = u_n - target_n and s_q = v_split,n - split (m/s; the split moves
-    # by at most ``c_split`` |du_n|), less the round-off of the updates a particle can take
-    # in a step (``rsv``); a margin not resolved above the round-off of its terms
-    # (``fine``) keeps the slot awake.  A correction candidate leaves its colour's live
-    # list: ``moved[i]`` bounds particle i's motion from above (its changes' |dv|_1,
+    # by at most ``c_split`` |du_n|); a margin not resolved above the round-off of its
+    # terms (``fine``) keeps the slot awake.  A correction candidate leaves its colour's
+    # live list: ``moved[i]`` bounds particle i's motion from above (its changes' |dv|_1,
     # weighted ``w_v``, plus |dv_split|_1, summed while i has sleeping slots), each sleeping
-    # slot has a ``limit`` on it at each end, and a change of i past ``next_at[i]``, the
+    # slot has a ``limit`` on it at each end (its share of the budget, less the round-off
+    # the updates a particle can take in a step may add to the sum: ``rsv``), and a change of i past ``next_at[i]``, the
     # least of those at i, wakes the slots past theirs (``rouse``), for good if they slept
     # less than a sweep (``restless``: no slot churns).  A pair of the velocity solve that
     # waits (``_live``) is asleep from the start with no budget: any change of its
@@ -376,14 +377,12 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, live, 
     moved = np.zeros(n_p)
     rsv = sweeps * (n_col + w_n.shape[0]) * ulp     # the round-off of the updates a particle can take
     next_at = np.full(n_p, np.inf)
-    asleep = np.zeros(mv + mn, np.uint8)
     slept_at = np.full(mv + mn, -2, np.int32)      # the sweep a slot fell asleep in
     restless = np.zeros(mv + mn, np.uint8)
     limit = np.empty((mv + mn, 2))
     for s in range(mv + mn):
-        if live[s] == 0:
+        if asleep[s] != 0:
             i, p = (iv[s, 0], iv[s, 1]) if s < mv else (io[s - mv, 0], io[s - mv, 1])
-            asleep[s] = 1
             limit[s, 0] = limit[s, 1] = next_at[i] = next_at[p] = 0.0
     asleep_w = np.zeros(mw, np.uint8)
     limit_w = np.zeros(mw)
