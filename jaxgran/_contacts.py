@@ -467,8 +467,10 @@ def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
 
     _, partner, bits, x_ref, src, rebuilt = jax.lax.while_loop(
         lambda c: c[0], body, (needs_rebuild(cache, xs), cache.partner, cache.overflow, cache.x_ref, keep, False))
-    new = dataclasses.replace(cache, partner=partner, overflow=bits, x_ref=x_ref,
-                              pn=_carry(cache.pn, src), pt=_carry(cache.pt, src))
+    # a step that kept its list keeps its impulses where they are (a batch: where every member did)
+    pn, pt = jax.lax.cond(rebuilt, lambda: (_carry(cache.pn, src), _carry(cache.pt, src)),
+                          lambda: (cache.pn, cache.pt))
+    new = dataclasses.replace(cache, partner=partner, overflow=bits, x_ref=x_ref, pn=pn, pt=pt)
     return new, rebuilt
 
 

@@ -2,7 +2,8 @@
 handler that calls it (``_native`` binds it into JAX).
 
 The loop makes the updates of ``_solver._pass`` in the arrays' precision (to round-off:
-see ``solve``), over the slots that can change anything.  ``make_handler`` compiles the
+see ``solve``), over the slots that can change anything, from the slots (``solve``) or from
+the pairs' positions (``solve_at``: the step's).  ``make_handler`` compiles the
 handler for one precision, or loads it from numba's cache next to this file (cold: about
 30 s on the 2-core development machine; cached: 0.6 s).
 """
@@ -11,12 +12,15 @@ import numpy as np
 from numba import carray, cfunc, njit, prange, types
 from numba.core.extending import intrinsic
 
-__all__ = ["solve", "replay", "impulse", "max_slope", "operands", "floats_at", "results_at", "state_at",
+__all__ = ["solve", "solve_at", "replay", "impulse", "max_slope", "operands", "floats_at", "results_at", "state_at",
            "frame_buffers", "make_handler", "threads_safe", "start_threads", "N_ARGS", "N_RETS", "N_CONSTS"]
 
 N_ARGS, N_RETS, N_CONSTS = 36, 11, 9
 """The FFI call's operands and results, in the order of ``_native._ffi_operands``, and the
 constants (0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
+N_ARGS_AT, N_RETS_AT = 31, 23
+"""The same for the call that takes the pairs' positions instead of their slots
+(``solve_at``; ``_native._at_operands``): the handler tells the two by their operand count."""
 
 
 @intrinsic
@@ -114,12 +118,161 @@ def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, r
     reciprocals computed once per step (a division is the longest step of a contact
     update's dependency chain: 1.35 -> 1.08 ms for 20 sweeps in the arch phase; the
     results move by round-off, within the tests' 1e-5)."""
+    fv, iv, fo, io, v_end, n_end, wj, wi, touched = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn,
+                                                             tt, impact, tau, un0, w_near, inv_m, inv_i, pn, pt,
+                                                             consts[1], consts[0])
+    return _solve_listed(vel, omg, vs, shift, pn, pt, wpn, wpt, fv, iv, fo, io, v_end, n_end, wj, wi, touched,
+                         w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m,
+                         inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept, record)
+
+
+@njit(cache=True, error_model="numpy")
+def solve_at(vel, omg, vs, shift, pn, pt, wpn, wpt, pn0, pt0, partner, x, x_lo, v, radius, eps, beta0, w_valid,
+             w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts,
+             geo, sweeps, friction, out_res, out_k, out_swept, out_impact, out_overlap, g):
+    """``solve`` from the pairs' positions and velocities instead of their slots: each
+    listed pair's geometry is computed here, once, as ``_solver.pair_contacts`` computes it
+    for its lower end (``_listing_at``), and the sweeps go on as in ``solve``.  ``pn0``,
+    ``pt0``: the cache's impulses (the warm start of the slots of the velocity solve);
+    ``pn``, ``pt`` (zeros) receive the step's; ``out_impact`` (C, N) whether a slot is an
+    impact, ``out_overlap`` the largest overlap of a candidate (m, >= 0); ``g``: where to
+    write the slots in ``pair_contacts``' layout (``_listing_at``), or None."""
+    fv, iv, fo, io, v_end, n_end, wj, wi, touched = _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m,
+                                                                inv_i, eps, beta0, w_near, consts, geo, friction,
+                                                                out_impact, out_overlap, g)
+    return _solve_listed(vel, omg, vs, shift, pn, pt, wpn, wpt, fv, iv, fo, io, v_end, n_end, wj, wi, touched,
+                         w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m,
+                         inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept, False)
+
+
+@njit(cache=True, error_model="numpy")
+def _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, beta0, w_near, consts, geo, friction,
+                out_impact, out_overlap, g):
+    """``_listing`` from the positions ``x`` (+ ``x_lo``), start velocities ``v`` and spins
+    ``omg``: each candidate pair's slot as ``_solver._pair_geometry`` makes it at the
+    pair's lower end (time of impact, normal at impact, targets; ``geo``: v_rest and
+    1 + 1/q, in the arrays' dtype), in the same operations and precision (the results
+    agree with XLA's to an ulp or two).  With ``g`` (n, gap, W_n, W_t, target_n,
+    target_t, tau, u_n0, valid, near: flat arrays, (C, N) but n (C, N, 2)) the slots are
+    written there too, at both ends (every other slot zero), for the derivative loops,
+    which replay ``solve`` from them."""
+    zero, half_dt, dt, half, one = consts[0], consts[1], consts[2], consts[7], consts[8]
+    two = one + one
+    four = two + two
+    v_rest, w_t = geo[0], geo[1]
+    n_col, n_p = partner.shape
+    n_wall = w_near.shape[0]
+    if g is not None:        # numba compiles the call without ``g`` apart: no test per pair
+        g_n, g_gap, g_imn, g_imt, g_tn, g_tt, g_tau, g_un0, g_valid, g_near = g
+        for a in (g_n, g_gap, g_imn, g_imt, g_tn, g_tt, g_tau, g_un0):
+            a[:] = zero
+        g_valid[:] = 0
+        g_near[:] = 0
+    out_impact[:, :] = 0
+    worst = zero
+    fv = np.empty((n_col * n_p, NV), x.dtype)
+    iv = np.empty((n_col * n_p, 2), np.int32)
+    fo = np.empty((n_col * n_p, 6), x.dtype)
+    io = np.empty((n_col * n_p, 2), np.int32)
+    v_end = np.zeros(n_col + 1, np.int32)
+    n_end = np.zeros(n_col + 1, np.int32)
+    touched = np.zeros(n_p, np.uint8)
+    mv = mn = 0
+    for c in range(n_col):
+        for i in range(n_p):
+            p = partner[c, i]
+            if p >= n_p or p <= i:
+                continue
+            ra, rb = radius[i], radius[p]
+            dx = (x[i, 0] - x[p, 0]) + (x_lo[i, 0] - x_lo[p, 0])
+            dy = (x[i, 1] - x[p, 1]) + (x_lo[i, 1] - x_lo[p, 1])
+            vx, vy = v[i, 0] - v[p, 0], v[i, 1] - v[p, 1]
+            d2 = dx * dx + dy * dy
+            if d2 > zero:
+                norm = np.sqrt(d2)
+                inv = one / norm
+                ux, uy = dx * inv, dy * inv
+            else:
+                norm, ux, uy = zero, zero, one
+            gap = (norm - ra) - rb
+            un_lin = vx * ux + vy * uy
+            # an approach faster than v_rest is an impact if it closes the gap within the
+            # step: at once if it is closed, else at the time of impact tau, the root of
+            # (c, b, a) as ``_solver._root`` takes it; the normal is then the one at tau
+            impact, tau, nx, ny = False, zero, ux, uy
+            if un_lin < -v_rest:
+                if gap > zero:
+                    reach = ra + rb
+                    cq, bq, aq = d2 - reach * reach, two * (dx * vx + dy * vy), vx * vx + vy * vy
+                    disc = bq * bq - four * aq * cq
+                    qr = half * ((np.sqrt(disc) if disc > zero else zero) - bq)
+                    if disc >= zero and bq < zero and cq < qr and qr * qr > zero and cq / qr <= dt:
+                        impact, tau = True, cq / qr
+                        cx, cy = dx + vx * tau, dy + vy * tau
+                        dc2 = cx * cx + cy * cy
+                        if dc2 > zero:
+                            inv = one / np.sqrt(dc2)
+                            nx, ny = cx * inv, cy * inv
+                        else:
+                            nx, ny = zero, one
+                else:
+                    impact = True
+            valid = impact or abs(un_lin) <= v_rest
+            imn = inv_m[i] + inv_m[p]
+            imt = w_t * imn
+            un = vx * nx + vy * ny
+            ut = (vx * -ny + vy * nx) - (ra * omg[i] + rb * omg[p])
+            tn = -eps * un if impact else -max(gap, zero) / dt
+            tt = -beta0 * ut
+            worst = max(worst, -gap)
+            touched[i] = touched[p] = 1
+            if impact:
+                out_impact[c, i] = out_impact[c, p] = 1
+            if valid:
+                iv[mv, 0], iv[mv, 1] = i, p
+                r = fv[mv]
+                r[NX], r[NY], r[IMN], r[IMT], r[TN], r[TT], r[GAP], r[UN0] = nx, ny, imn, imt, tn, tt, gap, un
+                r[TOI] = (half_dt - tau) if impact else zero
+                r[RI], r[RP], r[MI], r[MP] = ra, rb, inv_m[i], inv_m[p]
+                r[II], r[IP], r[PN], r[Q] = inv_i[i], inv_i[p], pn0[c, i], zero
+                r[PT] = pt0[c, i] if friction else zero
+                r[MN], r[MT] = 1 / imn, 1 / imt
+                mv += 1
+            else:
+                io[mn, 0], io[mn, 1] = i, p
+                r = fo[mn]
+                r[0], r[1], r[2], r[3], r[4], r[5] = nx, ny, gap, un, 1 / imn, zero
+                mn += 1
+            if g is not None:
+                for e, sgn in ((c * n_p + i, one), (c * n_p + p, -one)):
+                    g_n[2 * e], g_n[2 * e + 1] = sgn * nx, sgn * ny
+                    g_gap[e], g_imn[e], g_imt[e], g_tn[e], g_tt[e], g_tau[e], g_un0[e] = gap, imn, imt, tn, tt, tau, un
+                    g_valid[e], g_near[e] = 1 if valid else 0, 1
+        v_end[c + 1] = mv
+        n_end[c + 1] = mn
+    out_overlap[0] = worst
+    wj = np.empty(n_wall * n_p, np.int32)
+    wi = np.empty(n_wall * n_p, np.int32)
+    mw = 0
+    for j in range(n_wall):
+        for i in range(n_p):
+            if w_near[j, i] != 0:
+                wj[mw] = j
+                wi[mw] = i
+                touched[i] = 1
+                mw += 1
+    return fv[:mv], iv[:mv], fo[:mn], io[:mn], v_end, n_end, wj[:mw], wi[:mw], touched
+
+
+@njit(cache=True, error_model="numpy")
+def _solve_listed(vel, omg, vs, shift, pn, pt, wpn, wpt, fv, iv, fo, io, v_end, n_end, wj, wi, touched, w_valid, w_n,
+                  w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m, inv_i, mu, mu_w,
+                  consts, sweeps, friction, out_res, out_k, out_swept, record):
+    """``solve`` (and ``solve_at``) from the listing on: the warm start, the sweeps, the end."""
     zero, half_dt = consts[0], consts[1]
-    fv, iv, ln, v_end, n_end, wj, wi, touched = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt,
-                                                         impact, tau, un0, w_near, inv_m, inv_i, pn, pt, half_dt, zero)
     _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, friction, zero)
-    fo, io, asleep, n_live, start, order, slot_of, swept = _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap,
-                                                               un0, inv_mn, touched, friction, half_dt, zero)
+    asleep, n_live, start, order, slot_of, swept = _live(vel, omg, fv, iv, fo, io, v_end, n_end, touched, friction,
+                                                         half_dt, zero)
     res, k, log, log_at = _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep, n_live,
                                   start, order, slot_of, w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt,
                                   w_impact, w_tau, w_un0, radius, inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
@@ -188,7 +341,8 @@ def state_at(ptrs, b, like, n_p, n_col, n_wall):
 @njit(cache=True, error_model="numpy")
 def _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_near, inv_m, inv_i,
              pn, pt, half_dt, zero):
-    """``solve``'s listing: the listed pairs' rows, the correction's candidates, the walls."""
+    """``solve``'s listing from the slots' geometry: the listed pairs' rows (those of the
+    velocity solve, ``fv``, ``iv``; the overlap correction's alone, ``fo``, ``io``), the walls."""
     n_col, n_p = partner.shape
     n_wall = w_near.shape[0]
     # the listed slots, colour by colour: pairs once (at their lower end), those of the
@@ -239,7 +393,17 @@ def _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impac
             r[RI], r[RP], r[MI], r[MP] = radius[i], radius[p], inv_m[i], inv_m[p]
             r[II], r[IP], r[PN], r[PT], r[Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
             r[MN], r[MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
-    return fv, iv, ln[:mn], v_end, n_end, wj[:mw], wi[:mw], touched
+    fo = np.empty((mn, 6), gap.dtype)
+    io = np.empty((mn, 2), np.int32)
+    for c in range(n_col):
+        for s in range(n_end[c], n_end[c + 1]):
+            i = ln[s]
+            p = partner[c, i]
+            io[s, 0], io[s, 1] = i, p
+            touched[i] = touched[p] = 1
+            r = fo[s]
+            r[0], r[1], r[2], r[3], r[4], r[5] = n[c, i, 0], n[c, i, 1], gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
+    return fv, iv, fo, io, v_end, n_end, wj[:mw], wi[:mw], touched
 
 
 @njit(cache=True, error_model="numpy")
@@ -268,10 +432,10 @@ def _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, f
 
 
 @njit(cache=True, error_model="numpy")
-def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touched, friction, half_dt, zero):
+def _live(vel, omg, fv, iv, fo, io, v_end, n_end, touched, friction, half_dt, zero):
     """``solve``'s live lists: the slots whose update can change something, at the start velocities."""
-    n_col, n_p = partner.shape
-    mv, mn = fv.shape[0], ln.shape[0]
+    n_col, n_p = v_end.shape[0] - 1, vel.shape[0]
+    mv, mn = fv.shape[0], fo.shape[0]
     # A slot whose two particles still have their start velocities and no split velocity
     # waits, off its colour's list of live slots, while its update would change nothing
     # with a zero derivative: a pair of the velocity solve without a warm start whose
@@ -283,8 +447,6 @@ def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touc
     # ``slot_of[c, i]``: particle i's slot in colour c (-1: none; ids from ``mv`` on:
     # the correction's alone), ``order``: the live lists (``start``), ``n_live``: their lengths,
     # ``asleep``: 1 for a waiting slot (``_sweeps`` wakes it).
-    fo = np.empty((mn, 6), vel.dtype)
-    io = np.empty((mn, 2), np.int32)
     asleep = np.ones(mv + mn, np.uint8)
     n_live = np.zeros((2, n_col), np.int32)
     start = np.empty((2, n_col), np.int32)
@@ -312,23 +474,18 @@ def _live(vel, omg, fv, iv, ln, v_end, n_end, partner, n, gap, un0, inv_mn, touc
                 n_live[0, c] += 1
     for c in range(n_col):
         for s in range(n_end[c], n_end[c + 1]):
-            i = ln[s]
-            p = partner[c, i]
-            io[s, 0], io[s, 1] = i, p
-            touched[i] = touched[p] = 1
+            i, p = io[s, 0], io[s, 1]
             slot_of[c, i] = slot_of[c, p] = mv + s
-            nx, ny = n[c, i, 0], n[c, i, 1]
             r = fo[s]
-            r[0], r[1], r[2], r[3], r[4], r[5] = nx, ny, gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
-            un = (vel[i, 0] - vel[p, 0]) * nx + (vel[i, 1] - vel[p, 1]) * ny
-            if gap[c, i] + half_dt * (un0[c, i] + un) < zero:
+            un = (vel[i, 0] - vel[p, 0]) * r[0] + (vel[i, 1] - vel[p, 1]) * r[1]
+            if r[2] + half_dt * (r[3] + un) < zero:
                 asleep[mv + s] = 0
                 order[start[1, c] + n_live[1, c]] = mv + s
                 n_live[1, c] += 1
     swept = 0
     for i in range(n_p):
         swept += touched[i]
-    return fo, io, asleep, n_live, start, order, slot_of, swept
+    return asleep, n_live, start, order, slot_of, swept
 
 
 @njit(cache=True, error_model="numpy")
@@ -652,8 +809,8 @@ def operands(args, b, like, n_p, n_col, n_wall):
 
 
 @njit(cache=True)
-def _member(args, rets, like, b, n_p, n_col, n_wall):
-    """Member b of the batch."""
+def _listed(args, rets, like, b, n_p, n_col, n_wall):
+    """Member b of a batch of ``solve`` calls, listed: ``_solve_listed``'s operands."""
     cn, cw = n_col * n_p, n_wall * n_p
     pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
     vel = member(rets, 0, b, 2 * n_p, like).reshape(pv)
@@ -672,25 +829,84 @@ def _member(args, rets, like, b, n_p, n_col, n_wall):
     pt[:] = member(args, 3, b, cn, like).reshape(pc)
     wpn[:] = member(args, 4, b, cw, like).reshape(pw)
     wpt[:] = member(args, 5, b, cw, like).reshape(pw)
-    solve(vel, omg, vs, shift, pn, pt, wpn, wpt, *operands(args, b, like, n_p, n_col, n_wall),
-          member(rets, 7, b, 1, like), member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32), False)
+    (partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_valid, w_near, w_n, w_gap,
+     w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, sweeps,
+     friction) = operands(args, b, like, n_p, n_col, n_wall)
+    listing = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_near, inv_m,
+                       inv_i, pn, pt, consts[1], consts[0])
+    return ((vel, omg, vs, shift, pn, pt, wpn, wpt), listing,
+            (w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0),
+            (radius, inv_m, inv_i, mu, mu_w, consts, sweeps, friction, member(rets, 7, b, 1, like),
+             member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32)))
 
 
 @njit(cache=True)
-def _run(args, rets, like):
-    """Every member of the batch, one after another."""
+def _listed_at(args, rets, like, b, n_p, n_col, n_wall):
+    """Member b of a batch of ``solve_at`` calls (operands in ``_native._at_operands``'
+    order), listed: ``_solve_listed``'s operands."""
+    cn, cw = n_col * n_p, n_wall * n_p
+    pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
+    f = lambda k, size: member(args, k, b, size, like)
+    ints = member(args, 29, b, 3, I32)
+    vel, omg = member(rets, 0, b, 2 * n_p, like).reshape(pv), member(rets, 1, b, n_p, like)
+    vs, shift = member(rets, 2, b, 2 * n_p, like).reshape(pv), member(rets, 10, b, 2 * n_p, like).reshape(pv)
+    pn, pt = member(rets, 3, b, cn, like).reshape(pc), member(rets, 4, b, cn, like).reshape(pc)
+    wpn, wpt = member(rets, 5, b, cw, like).reshape(pw), member(rets, 6, b, cw, like).reshape(pw)
+    vel[:] = f(0, 2 * n_p).reshape(pv)
+    omg[:] = f(1, n_p)
+    wpn[:] = f(4, cw).reshape(pw)
+    wpt[:] = f(5, cw).reshape(pw)
+    vs[:] = 0
+    shift[:] = 0
+    pn[:] = 0
+    pt[:] = 0
+    w = [f(k, cw).reshape(pw) for k in (20, 21, 22, 23, 24, 26, 27)]
+    u = [member(args, k, b, cw, U8).reshape(pw) for k in (17, 18, 25)]
+    radius, inv_m, inv_i, consts, friction = f(10, n_p), f(11, n_p), f(12, n_p), f(28, N_CONSTS), ints[1] != 0
+    ops = (member(args, 6, b, cn, I32).reshape(pc), f(2, cn).reshape(pc), f(3, cn).reshape(pc),
+           f(7, 2 * n_p).reshape(pv), f(8, 2 * n_p).reshape(pv), f(9, 2 * n_p).reshape(pv), omg, radius, inv_m,
+           inv_i, f(13, 1)[0], f(14, 1)[0], u[1], consts, f(30, 2), friction, member(rets, 11, b, cn, U8).reshape(pc),
+           member(rets, 12, b, 1, like))
+    if ints[2] == 0:
+        listing = _listing_at(*ops, None)
+    else:
+        listing = _listing_at(*ops, (member(rets, 13, b, 2 * cn, like), member(rets, 14, b, cn, like),
+                                     member(rets, 15, b, cn, like), member(rets, 16, b, cn, like),
+                                     member(rets, 17, b, cn, like), member(rets, 18, b, cn, like),
+                                     member(rets, 19, b, cn, like), member(rets, 20, b, cn, like),
+                                     member(rets, 21, b, cn, U8), member(rets, 22, b, cn, U8)))
+    return ((vel, omg, vs, shift, pn, pt, wpn, wpt), listing,
+            (u[0], f(19, 2 * cw).reshape((n_wall, n_p, 2)), w[0], w[1], w[2], w[3], w[4], u[2], w[5], w[6]),
+            (radius, inv_m, inv_i, f(15, 1)[0], f(16, 1)[0], consts, ints[0], friction, member(rets, 7, b, 1, like),
+             member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32)))
+
+
+@njit(cache=True)
+def _member(args, rets, like, b, n_p, n_col, n_wall, at):
+    """Member b of the batch: listed from its slots, or with ``at`` from its positions,
+    and then swept.  (One call of the sweeps for both: numba compiles them once per handler.)"""
+    if at:
+        head, listing, walls, tail = _listed_at(args, rets, like, b, n_p, n_col, n_wall)
+    else:
+        head, listing, walls, tail = _listed(args, rets, like, b, n_p, n_col, n_wall)
+    _solve_listed(*head, *listing, *walls, *tail, False)
+
+
+@njit(cache=True)
+def _run(args, rets, like, at):
+    """Every member of the batch, one after another (``at``: calls from positions)."""
     nb, n_p, n_col, n_wall = sizes(args)
     for b in range(nb):
-        _member(args, rets, like, b, n_p, n_col, n_wall)
+        _member(args, rets, like, b, n_p, n_col, n_wall, at)
 
 
 @njit(cache=True, parallel=True)
-def _run_threads(args, rets, like):
+def _run_threads(args, rets, like, at):
     """Every member of the batch, the members shared out over numba's threads (one per
     core): they write disjoint results, so each equals its single run bit for bit."""
     nb, n_p, n_col, n_wall = sizes(args)
     for b in prange(nb):
-        _member(args, rets, like, b, n_p, n_col, n_wall)
+        _member(args, rets, like, b, n_p, n_col, n_wall, at)
 
 
 @njit(cache=True)
@@ -719,7 +935,8 @@ def _handle(frame, like):
     """The XLA_FFI_Handler's body, for arrays of ``like``'s dtype; 0 (NULL: no error)."""
     execute, args, rets = frame_buffers(frame)
     if execute:
-        _run(carray(pointer(args, I64), N_ARGS), carray(pointer(rets, I64), N_RETS), like)
+        at = frame[7] == N_ARGS_AT          # args.size: the call from positions
+        _run(carray(pointer(args, I64), frame[7]), carray(pointer(rets, I64), frame[12]), like, at)
     return 0
 
 
@@ -728,7 +945,8 @@ def _handle_threads(frame, like):
     """``_handle`` with the batch's members on numba's threads (``_run_threads``)."""
     execute, args, rets = frame_buffers(frame)
     if execute:
-        _run_threads(carray(pointer(args, I64), N_ARGS), carray(pointer(rets, I64), N_RETS), like)
+        at = frame[7] == N_ARGS_AT
+        _run_threads(carray(pointer(args, I64), frame[7]), carray(pointer(rets, I64), frame[12]), like, at)
     return 0
 
 

@@ -14,7 +14,10 @@ so visiting its pairs one after another is the same update as the vectorised pas
 moves every particle at once: the two solvers agree to round-off (the tests compare them).
 A sweep thus costs the listed contacts, not the colours x particles slots of the dense
 layout (docs/performance.md, session 13: 20 sweeps of a step of the paper's fall in 0.5 ms,
-against 3.3 ms for the dense vectorised passes).
+against 3.3 ms for the dense vectorised passes).  The step calls ``gauss_seidel_at``, the
+same loop from the pairs' positions: it computes each listed pair's slot itself, so the
+slots' dense layout (``_solver.pair_contacts``) is computed only where a record or a
+derivative needs it (docs/performance.md, session 21).
 
 Transformations: under ``jax.vmap`` one call takes the whole batch, and its members run on
 numba's threads, one per core (``member_threads``: where numba's threading layer lets
@@ -39,6 +42,7 @@ import functools
 import os
 import tempfile
 import threading
+import types
 
 import jax
 import jax.extend
@@ -46,9 +50,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.interpreters import ad, batching, mlir
 
-from ._solver import Contacts, Solution, inverse_masses
+from jax.custom_derivatives import SymbolicZero
 
-__all__ = ["gauss_seidel", "kernel_operands", "kernel_for", "registered"]
+from ._solver import Contacts, Solution, pair_slots_jvp, inverse_masses
+
+__all__ = ["gauss_seidel", "gauss_seidel_at", "kernel_operands", "kernel_for", "registered"]
 
 
 def kernel_for(solver) -> str:
@@ -140,6 +146,130 @@ def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, 
     if walls is None:
         w_pn, w_pt = warm[2], warm[3]
     return Solution(v, om, vs, (pn, pt, w_pn, w_pt), res, k, swept, shift)
+
+
+def gauss_seidel_at(vel, omg, partner, x, x_lo, v, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax,
+                    dt, v_rest):
+    """``gauss_seidel`` from the pairs' positions instead of their slots: the loop computes
+    the geometry of each listed pair itself, once (``_loop.solve_at``), as
+    ``_solver.pair_contacts(cache, x, v, omg, radius, mass, q, params, dt, v_rest)`` would
+    for every slot, so that no step spends anything on the slots' dense layout.
+    ``partner``: the cache's (C, N) pair slots, ``x_lo`` the low-order part of ``x``
+    (or None), ``v`` the start velocities (``vel`` the free ones), ``warm`` the cache's
+    pair impulses and the walls' warm start.  Returns (``Solution``, the pairs' impact
+    flags (C, N), the largest overlap of a candidate pair, m).  Derivatives: the loop's
+    tangent map from these slots, and the slots' own in closed form
+    (``_solver.pair_slots_jvp``): ``gauss_seidel``'s."""
+    dtype = vel.dtype
+    static = (int(sweeps), float(tol), bool(friction), float(relax), float(dt), float(v_rest), float(q))
+    x_lo = jnp.zeros_like(x) if x_lo is None else x_lo
+    floats = (vel, omg, warm[0], warm[1], x, x_lo, v, radius, mass, params.eps, params.beta0)
+    floats = tuple(jnp.asarray(a, dtype) for a in floats)
+    walls_, empty = _walls_or_empty(walls, vel)
+    w_pn, w_pt = (warm[2], warm[3]) if walls is not None else (empty, empty)
+    out = _kernel_at(static, floats, walls_, w_pn, w_pt, jnp.asarray(params.mu, dtype),
+                     jnp.asarray(params.mu_wall, dtype), partner.astype(jnp.int32))
+    v_, om, vs, pn, pt, w_pn, w_pt, res, k, swept, shift, impact, overlap = out
+    if walls is None:
+        w_pn, w_pt = warm[2], warm[3]
+    return Solution(v_, om, vs, (pn, pt, w_pn, w_pt), res, k, swept, shift), impact != 0, overlap
+
+
+def _walls_or_empty(walls, vel):
+    """(wall slots, their warm start's shape): a scene without walls gets empty ones."""
+    if walls is not None:
+        return walls, None
+    n_p, dtype = vel.shape[0], vel.dtype
+    none = jnp.zeros((0, n_p), dtype)
+    flags = jnp.zeros((0, n_p), jnp.bool_)
+    return Contacts(flags, flags, flags, jnp.zeros((0, n_p, 2), dtype), none, none, none, none, none, none, none,
+                    flags, none, none), none
+
+
+def _at_operands(static, geometry, floats, walls, w_pn, w_pt, mu, mu_w, partner):
+    """``gauss_seidel_at``'s call operands in ``_loop._member_at``'s order (``N_ARGS_AT``)."""
+    vel, omg, pn0, pt0, x, x_lo, v, radius, mass, eps, beta0 = floats
+    sweeps, tol, friction, relax, dt, v_rest, q = static
+    dtype = vel.dtype
+    inv_m, inv_i = inverse_masses(mass, radius, q)
+    flag = lambda a: a if a.dtype == jnp.bool_ else a.astype(jnp.bool_)
+    fl = lambda a: jnp.asarray(a, dtype)
+    w = walls
+    consts = jnp.array([0.0, 0.5 * dt, dt, relax, tol, np.inf, 1 / dt, 0.5, 1.0], dtype)
+    ints = jnp.array([sweeps, int(friction), int(geometry)], jnp.int32)
+    geo = jnp.array([v_rest, 1 + 1 / q], dtype)
+    return (vel, omg, pn0, pt0, fl(w_pn), fl(w_pt), partner, x, x_lo, v, radius, fl(inv_m), fl(inv_i), fl(eps),
+            fl(beta0), fl(mu), fl(mu_w), flag(w.valid), flag(w.near), fl(w.n), fl(w.gap), fl(w.inv_mn), fl(w.inv_mt),
+            fl(w.target_n), fl(w.target_t), flag(w.impact), fl(w.tau), fl(w.un0), consts, ints, geo)
+
+
+def _at_results(floats, walls_pn, partner, geometry):
+    """The shapes of ``gauss_seidel_at``'s call results (``N_RETS_AT``); the slots'
+    geometry (``_loop._listing_at``) flat, or empty without ``geometry``."""
+    vel, omg, pn0 = floats[:3]
+    shape = lambda s, d=vel.dtype: jax.ShapeDtypeStruct(s, d)
+    cn = partner.size if geometry else 0
+    return ((shape(vel.shape), shape(omg.shape), shape(vel.shape), shape(pn0.shape), shape(pn0.shape),
+             shape(walls_pn.shape), shape(walls_pn.shape), shape(()), shape((), jnp.int32), shape((), jnp.int32),
+             shape(vel.shape), shape(pn0.shape, jnp.uint8), shape(()), shape((2 * cn,)))
+            + tuple(shape((cn,)) for _ in range(7)) + (shape((cn,), jnp.uint8), shape((cn,), jnp.uint8)))
+
+
+def _at_call(static, geometry, floats, walls, w_pn, w_pt, mu, mu_w, partner):
+    """The loop's FFI call from positions (the handler tells it by its operand count)."""
+    ops = _at_operands(static, geometry, floats, walls, w_pn, w_pt, mu, mu_w, partner)
+    return _call(_at_results(floats, ops[4], partner, geometry), *ops)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _kernel_at(static, floats, walls, w_pn, w_pt, mu, mu_w, partner):
+    return _at_call(static, False, floats, walls, w_pn, w_pt, mu, mu_w, partner)[:13]
+
+
+@functools.partial(_kernel_at.defjvp, symbolic_zeros=True)
+def _kernel_at_jvp(static, primals, tangents):
+    """The primal from the loop with its slots written out (``_loop._listing_at``), and the
+    tangent sweeps (``_tangent_p``) over those very slots, with the slots' tangents in
+    closed form (``_solver.pair_slots_jvp``) evaluated at JAX's geometry of the same
+    pairs: the sweeps' replays then take the primal's decisions exactly."""
+    floats, walls, w_pn, w_pt, mu, mu_w, partner = primals
+    dfl, dwalls, dw_pn, dw_pt, dmu, dmu_w = tangents[:6]
+    sweeps, tol, friction, relax, dt, v_rest, q = static
+    out = _at_call(static, True, floats, walls, w_pn, w_pt, mu, mu_w, partner)
+    vel, omg, pn0, pt0, x, x_lo, v, radius, mass, eps, beta0 = floats
+    shp = partner.shape
+    g = [a.reshape(shp + ((2,) if i == 0 else ())) for i, a in enumerate(out[13:])]
+    valid, near, impact = g[8] != 0, g[9] != 0, out[11] != 0
+    pairs = Contacts(partner, valid, near, g[0], g[1], g[1], g[1], g[2], g[3], g[4], g[5], impact, g[6], g[7])
+    compensated = jnp.dtype(x.dtype).itemsize < 8
+    zero = lambda t, like: jnp.zeros_like(like) if isinstance(t, SymbolicZero) else t
+    sym = lambda like: SymbolicZero(jax.typeof(like).to_tangent_aval())
+    dx, dlo, dv, domg, drad, dmass, deps, dbeta0 = (dfl[4], dfl[5], dfl[6], dfl[1], dfl[7], dfl[8], dfl[9], dfl[10])
+    _, dpairs = pair_slots_jvp(dt, v_rest, (partner, x, x_lo if compensated else None, v, omg, radius, mass, q, eps,
+                                             beta0),
+                                (None, dx, dlo if compensated else None, dv, domg, drad, dmass,
+                                 sym(jnp.asarray(q, x.dtype)), deps, dbeta0))
+    keep = lambda a: jnp.where(valid, a, 0)
+    warm = (keep(pn0), keep(pt0) if friction else jnp.zeros_like(pt0), w_pn, w_pt)
+    dwarm = (keep(zero(dfl[2], pn0)), keep(zero(dfl[3], pt0)) if friction else jnp.zeros_like(pt0),
+             zero(dw_pn, w_pn), zero(dw_pt, w_pt))
+    params = types.SimpleNamespace(mu=mu, mu_wall=mu_w)
+    kf, ko, kstatic = kernel_operands(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction,
+                                      relax, dt)
+    dwalls = jax.tree_util.tree_map(lambda t, like: zero(t, like) if jnp.issubdtype(like.dtype, jnp.inexact) else None,
+                                    dwalls, walls, is_leaf=lambda t: isinstance(t, SymbolicZero))
+    dinv = jax.jvp(lambda m, r: inverse_masses(m, r, q), (mass, radius), (zero(dmass, mass), zero(drad, radius)))[1]
+    dp, dw = dpairs, dwalls
+    dk = (zero(dfl[0], vel), zero(domg, omg)) + dwarm + (
+        dp.n, dp.gap, zero(drad, radius), dp.inv_mn, dp.inv_mt, dp.target_n, dp.target_t, dp.tau, dp.un0,
+        dw.n, dw.gap, dw.inv_mn, dw.inv_mt, dw.target_n, dw.target_t, dw.tau, dw.un0) + dinv + (
+        zero(dmu, mu), zero(dmu_w, mu_w))
+    dk = tuple(jnp.broadcast_to(jnp.asarray(d, f.dtype), f.shape) for d, f in zip(dk, kf, strict=True))
+    d = _tangent_p.bind(*kf, *ko, *dk, static=kstatic, lead=0)
+    res, k, swept = out[7:10]
+    int_zero = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)
+    return out[:13], tuple(d[:7]) + (jnp.zeros_like(res), int_zero(k), int_zero(swept), d[7], int_zero(out[11]),
+                                     jnp.zeros_like(out[12]))
 
 
 def kernel_operands(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):

@@ -52,8 +52,8 @@ from jax.custom_derivatives import SymbolicZero
 
 from ._law import contact_impulse, inv_mass, inv_masses, tangent as _tangent
 
-__all__ = ["Contacts", "Solution", "pair_contacts", "wall_contacts", "gauss_seidel", "passes", "inverse_masses",
-           "apply_impulses", "warm_start", "impact_shift",
+__all__ = ["Contacts", "Solution", "pair_contacts", "pair_slots_jvp", "wall_contacts", "gauss_seidel", "passes",
+           "inverse_masses", "apply_impulses", "warm_start", "impact_shift",
            "slot_impulse", "split_target", "WALL_NORMALS", "compensated", "two_sum"]
 
 from ._walls import WALL_NORMALS  # noqa: E402 (inward unit normals, in the order of WALL_NAMES)
@@ -130,7 +130,7 @@ def pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest):
     An impact is taken at its exact time of impact tau (straight relative motion:
     both particles feel the same gravity) and with the normal at that instant,
     so that one isolated collision reproduces ``collision`` to round-off.
-    Derivatives: the tangents are taken in closed form (``_pair_slots_jvp``).
+    Derivatives: the tangents are taken in closed form (``pair_slots_jvp``).
     """
     x_lo = cache.x_lo if compensated(x) else None
     return _pair_slots(cache.partner, x, x_lo, v, omega, radius, mass, q, params.eps, params.beta0, dt, v_rest)
@@ -183,7 +183,7 @@ def _pair_slots(partner, x, x_lo, v, omega, radius, mass, q, eps, beta0, dt, v_r
     return _pair_geometry(partner, x, x_lo, v, omega, radius, mass, q, eps, beta0, dt, v_rest)[0]
 
 
-def _pair_slots_jvp(dt, v_rest, primals, tangents):
+def pair_slots_jvp(dt, v_rest, primals, tangents):
     """The slots' tangents in closed form from those of x (and x_lo), v, omega, eps and
     beta0: the same derivative as JAX's of ``_pair_geometry`` (to round-off), from a
     few arrays per slot.  Reverse mode stores these per step and reads them back, and
@@ -238,7 +238,7 @@ def _pair_slots_jvp(dt, v_rest, primals, tangents):
                            zero, zero, zero, zero, dtn, dtt, none(impact), dtau, dun)
 
 
-_pair_slots.defjvp(_pair_slots_jvp, symbolic_zeros=True)
+_pair_slots.defjvp(pair_slots_jvp, symbolic_zeros=True)
 
 
 def _rows(values, index):
@@ -323,6 +323,9 @@ class Solution(NamedTuple):
     swept: jax.Array     # particles the sweeps ran over (int32): N, or less in a small system (``_active``),
                          # or the particles with a listed contact (the "numba" kernel, ``_native``)
     shift: jax.Array | None = None   # (N, 2) the impacts' position change, m (``impact_shift``); None: not taken
+    pair_impact: jax.Array | None = None   # (C, N) the pair slots that are impacts, where the kernel computed
+                                           # the slots itself (``_native.gauss_seidel_at``); None: the slots' own
+    pair_overlap: jax.Array | None = None  # the largest overlap of a candidate pair there, m (>= 0)
 
 
 def apply_impulses(c: Contacts, pn, pt, inv_m, inv_i, radius):

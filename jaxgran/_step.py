@@ -110,7 +110,7 @@ def prepare_contacts(scene: Scene, params: Params, state: State, solver: Solver,
     n_walls = len(scene.walls.present())
     radius, mass, q = scene.radius, scene.mass, scene.q
     cache, rebuilt = rebuild_if_needed(state.contacts, x, radius, n_walls)
-    v_rest = 2.0 * math.hypot(*scene.gravity) * dt   # approach slower than two steps of free fall is resting
+    v_rest = resting_speed(scene, solver)
     pairs = pair_contacts(cache, x, v, omega, radius, mass, q, params, dt, v_rest)
     walls = (wall_contacts(scene.walls, cache.skin, x, cache.x_lo, v, omega, radius, mass, q, params, dt, v_rest,
                            scene.gravity) if n_walls else None)
@@ -119,6 +119,11 @@ def prepare_contacts(scene: Scene, params: Params, state: State, solver: Solver,
     warm = warm + ((keep(walls, cache.wall_pn), keep(walls, cache.wall_pt, friction)) if n_walls
                    else (cache.wall_pn, cache.wall_pt))
     return Prepared(cache, rebuilt, pairs, walls, warm)
+
+
+def resting_speed(scene: Scene, solver: Solver) -> float:
+    """m/s: an approach slower than two steps of free fall is resting, not an impact."""
+    return 2.0 * math.hypot(*scene.gravity) * solver.dt
 
 
 def free_velocities(scene: Scene, state: State, solver: Solver):
@@ -144,9 +149,15 @@ def solve_impulses(scene: Scene, params: Params, state: State, solver: Solver, f
     vectorised passes over the particles that take part when they fit ``Solver.compact``
     (``_active.solve``)."""
     if _native.kernel_for(solver) == "numba":
-        sol = _native.gauss_seidel(free_velocities(scene, state, solver), state.omega, prep.pairs, prep.walls,
-                                   prep.warm, params, scene.mass, scene.radius, scene.q, solver.sweeps, solver.tol,
-                                   friction, solver.overlap_relax, solver.dt)
+        # the loop computes the listed pairs' slots itself: ``prep.pairs`` is then computed
+        # only where a record asks for it (XLA drops it otherwise)
+        cache = prep.cache
+        sol, impact, overlap = _native.gauss_seidel_at(
+            free_velocities(scene, state, solver), state.omega, cache.partner, state.x,
+            cache.x_lo if compensated(state.x) else None, state.v, prep.walls,
+            (cache.pn, cache.pt) + prep.warm[2:], params, scene.mass, scene.radius, scene.q, solver.sweeps,
+            solver.tol, friction, solver.overlap_relax, solver.dt, resting_speed(scene, solver))
+        sol = sol._replace(pair_impact=impact, pair_overlap=overlap)
     else:
         v0, w0 = start_velocities(scene, state, solver, friction, prep)
         sol = _active.solve(v0, w0, prep.pairs, prep.walls, prep.warm, params, scene.mass, scene.radius, scene.q,
@@ -176,14 +187,17 @@ def advance_state(scene: Scene, state: State, solver: Solver, prep: Prepared, so
     overflow = cache.overflow | jnp.where(moved > (0.5 * cache.skin) ** 2, _contacts.OVERFLOW_SKIN, 0)
     # warm start lasting contacts only: an impact does not repeat in the next step
     keep = lambda c, imp: jnp.where(c.impact, 0, imp)
+    impact = pairs.impact if sol.pair_impact is None else sol.pair_impact
     cache = dataclasses.replace(
-        cache, pn=keep(pairs, pn), pt=keep(pairs, pt), x_lo=x_lo, overflow=overflow.astype(jnp.int32),
+        cache, pn=jnp.where(impact, 0, pn), pt=jnp.where(impact, 0, pt), x_lo=x_lo,
+        overflow=overflow.astype(jnp.int32),
         wall_pn=keep(walls, wall_pn) if walls is not None else wall_pn,
         wall_pt=keep(walls, wall_pt) if walls is not None else wall_pt)
     new_state = State(x=x_new, v=sol.vel, omega=sol.omega, t=state.t + dt, contacts=cache)
 
     # every candidate counts, also those the velocity solve leaves out this step
-    overlap = jnp.max(jnp.where(pairs.near, -pairs.gap, 0), initial=0.0)
+    overlap = (jnp.max(jnp.where(pairs.near, -pairs.gap, 0), initial=0.0) if sol.pair_overlap is None
+               else sol.pair_overlap)
     n_contacts = jnp.sum(pn > 0, dtype=jnp.int32) // 2
     if walls is not None:
         overlap = jnp.maximum(overlap, jnp.max(jnp.where(walls.near, -walls.gap, 0), initial=0.0))

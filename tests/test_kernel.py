@@ -34,14 +34,24 @@ def prepared(scene, params, state, solver, friction=True):
     spins)) of one step."""
     prep = _step.prepare_contacts(scene, params, state, solver, friction)
     v0, w0 = _step.start_velocities(scene, state, solver, friction, prep)
-    return v0, w0, prep.pairs, prep.walls, prep.warm, (_step.free_velocities(scene, state, solver), state.omega)
+    c = prep.cache
+    # what the loop from positions takes instead of the pair slots: the cache's pairs and
+    # impulses, the positions (and their low-order part) and the start velocities
+    at = (c.partner, state.x, c.x_lo if _solver.compensated(state.x) else None, state.v, (c.pn, c.pt) + prep.warm[2:])
+    return v0, w0, prep.pairs, prep.walls, prep.warm, (_step.free_velocities(scene, state, solver), state.omega), at
 
 
-@functools.partial(jax.jit, static_argnames=("kernel", "sweeps", "tol", "friction"))
-def solved(args, params, mass, radius, q, *, kernel, sweeps=20, tol=0.0, friction=True):
-    """The step's solution by ``kernel``: the loop from the free velocities, the vectorised
-    passes from the start velocities and then ``_solver.impact_shift``."""
-    v0, w0, pairs, walls, warm, (v_free, omega) = args
+@functools.partial(jax.jit, static_argnames=("q", "kernel", "sweeps", "tol", "friction", "v_rest"))
+def solved(args, params, mass, radius, q, *, kernel, sweeps=20, tol=0.0, friction=True, v_rest=None):
+    """The step's solution by ``kernel``: the loop from the free velocities (over the slots,
+    "numba", or from the positions, "positions": the step's, see ``from_positions``), the
+    vectorised passes from the start velocities and then ``_solver.impact_shift``."""
+    v0, w0, pairs, walls, warm, (v_free, omega), at = args
+    if kernel == "positions":
+        partner, x, x_lo, v, warm_at = at
+        sol, impact, overlap = _native.gauss_seidel_at(v_free, omega, partner, x, x_lo, v, walls, warm_at, params, mass,
+                                                       radius, q, sweeps, tol, friction, 0.2, DT, v_rest)
+        return sol._replace(pair_impact=impact, pair_overlap=overlap)
     if kernel == "numba":
         return _native.gauss_seidel(v_free, omega, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction,
                                     0.2, DT)
@@ -49,9 +59,17 @@ def solved(args, params, mass, radius, q, *, kernel, sweeps=20, tol=0.0, frictio
     return sol._replace(shift=_solver.impact_shift(pairs, walls, sol.impulses, 1 / mass, DT))
 
 
-def assert_round_off(a, b, rel=1e-5):
+def from_positions(args, params, scene, **kw):
+    """``solved`` by the loop from positions, the step's kernel (``_native.gauss_seidel_at``)."""
+    return solved(args, params, scene.mass, scene.radius, scene.q, kernel="positions",
+                  v_rest=_step.resting_speed(scene, XLA), **kw)
+
+
+def assert_round_off(a, b, rel=1e-5, gap=0.0):
     """Each array of solution ``a`` equals ``b``'s to ``rel`` of its largest value (the
-    residual, a velocity change, to ``rel`` of the largest velocity)."""
+    residual, a velocity change, to ``rel`` of the largest velocity); with ``gap`` (m, the
+    slots' gaps' round-off: ``gap_round_off``) the shift also to 4 gap and the split
+    velocity to 4 gap / dt."""
     scale_v = float(jnp.max(jnp.abs(a.vel)))
     assert abs(float(a.residual) - float(b.residual)) <= rel * scale_v
     assert int(a.sweeps) == int(b.sweeps)
@@ -60,7 +78,8 @@ def assert_round_off(a, b, rel=1e-5):
                         strict=True):
             x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
             scale = np.max(np.abs(x), initial=0.0)
-            np.testing.assert_allclose(y, x, rtol=0, atol=rel * scale + 1e-30, err_msg=name)
+            extra = 4 * gap * {"v_split": 1 / DT, "shift": 1.0}.get(name, 0.0)
+            np.testing.assert_allclose(y, x, rtol=0, atol=rel * scale + extra + 1e-30, err_msg=name)
 
 
 def test_numba_kernel_equals_the_vectorised_passes_at_the_release():
@@ -71,6 +90,82 @@ def test_numba_kernel_equals_the_vectorised_passes_at_the_release():
     b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
     assert float(jnp.max(a.impulses[2])) > 0          # the walls took part
     assert_round_off(a, b)
+
+
+def gap_round_off(scene, dtype=jnp.float32):
+    """m: one rounding of a gap, ulp(2 r).  The loop from positions computes the gaps
+    itself, to an ulp or two of XLA's; where a gap is (nearly) closed, the overlap
+    correction's split velocity follows it at 1/dt, and an impact's time of impact (a
+    root of d^2 - (r_a + r_b)^2, which cancels) at 1/|u_n|, and with it the impact's
+    shift at its velocity change over |u_n|: about one rounding of the gap too."""
+    return float(jnp.finfo(dtype).eps) * 2 * float(jnp.max(scene.radius))
+
+
+def assert_the_slots_flags(b, args):
+    """The loop from positions found the same impacts and the same largest overlap as the
+    slots (``_solver.pair_contacts``), to an ulp of a gap."""
+    pairs = args[2]
+    np.testing.assert_array_equal(np.asarray(b.pair_impact), np.asarray(pairs.impact))
+    overlap = float(jnp.max(jnp.where(pairs.near, -pairs.gap, 0), initial=0.0))
+    assert abs(float(b.pair_overlap) - overlap) <= 4 * float(jnp.finfo(pairs.gap.dtype).eps) * 1e-3
+
+
+def test_the_loop_from_positions_equals_the_vectorised_passes_at_the_release():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA)
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
+    b = from_positions(args, params, scene)
+    assert int(jnp.sum(b.pair_impact)) > 100 and float(b.pair_overlap) > 0
+    assert_round_off(a, b, gap=gap_round_off(scene))
+    assert_the_slots_flags(b, args)
+
+
+def test_the_loop_from_positions_takes_the_warm_start_of_the_velocity_solves_pairs_only():
+    scene, params, state = released_pile()
+    c = state.contacts
+    # an impulse at every slot of the cache: those of pairs out of the velocity solve are not applied
+    warm = dataclasses.replace(c, pn=jnp.full_like(c.pn, 1e-7), pt=jnp.full_like(c.pt, -3e-8),
+                               wall_pn=jnp.full_like(c.wall_pn, 2e-7), wall_pt=jnp.full_like(c.wall_pt, 4e-8))
+    args = prepared(scene, params, state.replace(contacts=warm), XLA)
+    assert not bool(jnp.all(args[2].valid | (args[2].partner >= state.x.shape[0])))
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
+    b = from_positions(args, params, scene)
+    assert_round_off(a, b, gap=gap_round_off(scene))
+
+
+def test_the_loop_from_positions_equals_the_vectorised_passes_without_friction():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA, False)
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", friction=False)
+    b = from_positions(args, params, scene, friction=False)
+    assert_round_off(a, b, gap=gap_round_off(scene))
+    np.testing.assert_array_equal(np.asarray(b.omega), np.asarray(args[5][1]))
+    assert not np.any(np.asarray(b.impulses[1]))
+
+
+@pytest.mark.slow
+def test_the_loop_from_positions_equals_the_vectorised_passes_in_float64(x64):
+    scene, params, state = falling_pile("b", n=200, relaxed=False)
+    solver = XLA.replace(sweeps=10)
+    state = jg.init_contacts(scene, state, solver)
+    state, _ = jg.simulate(scene, params, state, solver, 50 * DT, record=(), progress=False)
+    args = prepared(scene, params, state, solver)
+    assert args[0].dtype == jnp.float64 and args[6][2] is None      # no low-order part in float64
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", sweeps=10)
+    b = from_positions(args, params, scene, sweeps=10)
+    assert_round_off(a, b, rel=1e-12, gap=gap_round_off(scene, jnp.float64))
+    assert_the_slots_flags(b, args)
+
+
+def test_the_loop_from_positions_under_vmap_gives_each_members_own_result():
+    scene, params, state = released_pile()
+    args = prepared(scene, params, state, XLA)
+    eps = jnp.array([0.2, 0.9], jnp.float32)
+    run = lambda e: from_positions(args, params.replace(eps=e, mu=2 * e), scene)
+    batch = jax.vmap(run)(eps)
+    for k, e in enumerate(eps):
+        for x, y in zip(jax.tree_util.tree_leaves(run(e)), jax.tree_util.tree_leaves(batch), strict=True):
+            np.testing.assert_array_equal(np.asarray(y)[k], np.asarray(x))
 
 
 @functools.lru_cache(maxsize=None)
@@ -84,7 +179,7 @@ def falling_pile_8ms():
 def logged_updates(args, params, scene, sweeps):
     """The loop's updates of one step (``_loop.replay``'s log) counted by kind: walls, pairs,
     correction alone, waiting pairs' first visits; and the listed walls."""
-    _, _, pairs, walls, warm, (v_free, omega) = args
+    _, _, pairs, walls, warm, (v_free, omega), _ = args
     ops = _native._ffi_operands(*_native.kernel_operands(v_free, omega, pairs, walls, warm, params, scene.mass,
                                                          scene.radius, scene.q, sweeps, 0.0, True, 0.2, DT))
     ops = [np.asarray(a) for a in ops]
@@ -105,6 +200,15 @@ def test_slots_whose_update_cannot_change_anything_sleep_and_change_no_result():
     a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
     b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
     assert_round_off(a, b)
+
+
+def test_the_loop_from_positions_equals_the_vectorised_passes_8_ms_into_the_fall():
+    scene, params, state = falling_pile_8ms()
+    args = prepared(scene, params, state, XLA)
+    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
+    b = from_positions(args, params, scene)
+    assert_round_off(a, b, gap=gap_round_off(scene))
+    assert_the_slots_flags(b, args)
 
 
 def test_numba_kernel_applies_the_warm_start_as_the_vectorised_passes():
@@ -195,15 +299,19 @@ def test_a_scene_without_walls_runs_through_the_numba_kernel():
     np.testing.assert_allclose(np.asarray(final.v), [[-0.1, 0.0], [0.1, 0.0]], atol=1e-6)
 
 
-def test_a_short_fall_is_the_same_with_either_kernel():
+def test_each_step_of_a_short_fall_is_the_same_with_either_kernel():
+    # the loop computes the pairs' slots itself (``_loop.solve_at``), to a few ulps of
+    # XLA's: from the same state each step agrees to round-off.  (Whole runs part where
+    # an impact's time of impact lies within the positions' round-off of the step's end:
+    # one run takes it in this step, the other in the next.)
     scene, params, state = released_pile()
-    runs = {}
-    for kernel in ("xla", "numba"):
-        solver = jg.Solver(dt=DT, sweeps=10, kernel=kernel, compact=1.0)
-        runs[kernel], _ = jg.simulate(scene, params, state, solver, 40 * DT, record=(), progress=False)
-    # round-off only: 40 steps of the pile part by far less than a sphere's resolution
-    np.testing.assert_allclose(np.asarray(runs["numba"].x), np.asarray(runs["xla"].x), rtol=0, atol=1e-8)   # a few float32 ulps of 0.03 m
-    np.testing.assert_allclose(np.asarray(runs["numba"].v), np.asarray(runs["xla"].v), rtol=0, atol=1e-5)
+    steps = {kernel: jax.jit(functools.partial(_step.advance, scene, params, solver=jg.Solver(
+        dt=DT, sweeps=10, kernel=kernel, compact=1.0), friction=True, record=())) for kernel in ("xla", "numba")}
+    for _ in range(40):
+        (a, _, _), (b, _, _) = steps["xla"](state=state), steps["numba"](state=state)
+        np.testing.assert_allclose(np.asarray(b.x), np.asarray(a.x), rtol=0, atol=1e-8)   # a few float32 ulps of 0.03 m
+        np.testing.assert_allclose(np.asarray(b.v), np.asarray(a.v), rtol=0, atol=1e-5)
+        state = a
 
 
 def test_numba_kernel_default_on_cpu_and_not_with_accelerate():

@@ -90,7 +90,10 @@ def test_pairs_that_wait_without_a_warm_start_have_the_vectorised_tangent():
     args[7:] = [jnp.zeros_like(a) for a in args[7:]]
     args, t = tuple(args), tangents(tuple(args), seed=4)
     (_, t_numba), (_, t_xla) = forward_mode("numba")(args, t), forward_mode("xla")(args, t)
-    assert_tangents_agree(t_numba, t_xla, rel=1e-4)
+    # the loop computes its slots itself (``_loop.solve_at``): an impact of spheres 3e-8 m
+    # apart has its time of impact, a cancelling root, to its gap's rounding (0.2 % here),
+    # and its shift's tangent moves with it (by 1.6e-4 of the largest)
+    assert_tangents_agree(t_numba, t_xla, rel=3e-4)
 
 
 @functools.lru_cache(maxsize=None)
