@@ -28,7 +28,8 @@ import numpy as np
 
 import jaxgran as jg  # noqa: E402 (after the path set-up above)
 from jaxgran import _native, _solver
-from jaxgran._step import advance as _step, free_velocities, prepare_contacts, start_velocities
+from jaxgran._solver import compensated
+from jaxgran._step import advance as _step, free_velocities, prepare_contacts, resting_speed, start_velocities
 
 from harness import best_times, compiled, setup
 from problems import paper_scene
@@ -37,12 +38,12 @@ from problems import paper_scene
 def prepare(scene, params, state, solver):
     """The solver's input at the start of one step, from the step's own stages
     (``jaxgran._step.prepare_contacts`` and ``start_velocities``): (v0, w0, pairs,
-    walls, warm) with the warm start applied to v0, w0, and the free velocities (before
-    it), which the library's loop takes."""
+    walls, warm) with the warm start applied to v0, w0, the free velocities (before it),
+    which the library's loop takes, and the step's neighbour list (its own input)."""
     friction = True
     prep = prepare_contacts(scene, params, state, solver, friction)
     v0, w0 = start_velocities(scene, state, solver, friction, prep)
-    return v0, w0, prep.pairs, prep.walls, prep.warm, free_velocities(scene, state, solver)
+    return v0, w0, prep.pairs, prep.walls, prep.warm, free_velocities(scene, state, solver), prep.cache
 
 
 def contact_list(pairs, walls, warm, params):
@@ -111,7 +112,7 @@ def bench(label, n, v_rms, delta, quick):
     print(f"\n== {label}: N = {n}, a = d(1 + {delta}), v_rms = {v_rms} m/s, walls {scene.walls.present()}, dt = {solver.dt:g} s, "
           f"sweeps = {solver.sweeps}, preset (b), after 20 steps")
 
-    v0, w0, pairs, walls, warm, v_free = prepare(scene, params, state, solver)
+    v0, w0, pairs, walls, warm, v_free, step_cache = prepare(scene, params, state, solver)
     n_pairs = int(jnp.sum(pairs.valid)) // 2
     n_walls = int(jnp.sum(walls.valid))
     nc = n_pairs + n_walls
@@ -135,9 +136,11 @@ def bench(label, n, v_rms, delta, quick):
     # --- the library's compiled loop (Solver(kernel="numba")): the same sweeps, called by XLA,
     # from the free velocities (it applies the warm start itself, and takes the impacts' shift)
     def gsk(sweeps):
-        return functools.partial(_native.gauss_seidel, q=scene.q, sweeps=sweeps, tol=0.0, friction=True,
-                                 relax=solver.overlap_relax, dt=solver.dt)
-    k_args = (v_free, state.omega) + gs_args[2:]
+        return functools.partial(_native.gauss_seidel_at, q=scene.q, sweeps=sweeps, tol=0.0, friction=True,
+                                 relax=solver.overlap_relax, dt=solver.dt, v_rest=resting_speed(scene, solver))
+    c = step_cache
+    k_args = (v_free, state.omega, c.partner, state.x, c.x_lo if compensated(state.x) else None, state.v, walls,
+              (c.pn, c.pt) + warm[2:], params, scene.mass, scene.radius)
     (k1, _, _), (k20, _, _) = compiled(gsk(1), *k_args), compiled(gsk(20), *k_args)
 
     # --- numba: sequential GS over the same contacts, same order, same targets

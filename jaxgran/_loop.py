@@ -2,8 +2,9 @@
 handler that calls it (``_native`` binds it into JAX).
 
 The loop makes the updates of ``_solver._pass`` in the arrays' precision (to round-off:
-see ``solve``), over the slots that can change anything, from the slots (``solve``) or from
-the pairs' positions (``solve_at``: the step's).  ``make_handler`` compiles the
+see ``solve``), over the slots that can change anything, from the slots (``solve``: the
+derivative loops replay it) or from the pairs' positions (``solve_at``: the step's, which
+the FFI handler runs).  ``make_handler`` compiles the
 handler for one precision, or loads it from numba's cache next to this file (cold: about
 30 s on the 2-core development machine; cached: 0.6 s).
 """
@@ -16,11 +17,12 @@ __all__ = ["solve", "solve_at", "replay", "impulse", "max_slope", "operands", "f
            "frame_buffers", "make_handler", "threads_safe", "start_threads", "N_ARGS", "N_RETS", "N_CONSTS"]
 
 N_ARGS, N_RETS, N_CONSTS = 36, 11, 9
-"""The FFI call's operands and results, in the order of ``_native._ffi_operands``, and the
-constants (0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
+"""The sweeps' operands and results over the slots (``solve``), in the order of
+``_native._ffi_operands`` (the derivative loops' calls begin with them), and the constants
+(0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
 N_ARGS_AT, N_RETS_AT = 31, 23
-"""The same for the call that takes the pairs' positions instead of their slots
-(``solve_at``; ``_native._at_operands``): the handler tells the two by their operand count."""
+"""The step's call, from the pairs' positions (``solve_at``; ``_native._at_operands``): its
+operands and results."""
 
 
 @intrinsic
@@ -161,7 +163,6 @@ def _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, b
     four = two + two
     v_rest, w_t = geo[0], geo[1]
     n_col, n_p = partner.shape
-    n_wall = w_near.shape[0]
     if g is not None:        # numba compiles the call without ``g`` apart: no test per pair
         g_n, g_gap, g_imn, g_imt, g_tn, g_tt, g_tau, g_un0, g_valid, g_near = g
         for a in (g_n, g_gap, g_imn, g_imt, g_tn, g_tt, g_tau, g_un0):
@@ -251,6 +252,15 @@ def _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, b
         v_end[c + 1] = mv
         n_end[c + 1] = mn
     out_overlap[0] = worst
+    wj, wi = _list_walls(w_near, touched)
+    return fv[:mv], iv[:mv], fo[:mn], io[:mn], v_end, n_end, wj, wi, touched
+
+
+@njit(cache=True)
+def _list_walls(w_near, touched):
+    """The listed wall slots (wall, particle), particle by particle within a wall; their
+    particles marked in ``touched``."""
+    n_wall, n_p = w_near.shape
     wj = np.empty(n_wall * n_p, np.int32)
     wi = np.empty(n_wall * n_p, np.int32)
     mw = 0
@@ -261,7 +271,7 @@ def _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, b
                 wi[mw] = i
                 touched[i] = 1
                 mw += 1
-    return fv[:mv], iv[:mv], fo[:mn], io[:mn], v_end, n_end, wj[:mw], wi[:mw], touched
+    return wj[:mw], wi[:mw]
 
 
 @njit(cache=True, error_model="numpy")
@@ -344,7 +354,6 @@ def _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impac
     """``solve``'s listing from the slots' geometry: the listed pairs' rows (those of the
     velocity solve, ``fv``, ``iv``; the overlap correction's alone, ``fo``, ``io``), the walls."""
     n_col, n_p = partner.shape
-    n_wall = w_near.shape[0]
     # the listed slots, colour by colour: pairs once (at their lower end), those of the
     # velocity solve (``valid``) apart from those of the overlap correction alone (a
     # colour is a matching, so the order within it does not matter); walls per particle
@@ -365,16 +374,7 @@ def _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impac
         v_end[c + 1] = mv
         n_end[c + 1] = mn
     touched = np.zeros(n_p, np.uint8)          # particles with a listed slot (``swept``)
-    wj = np.empty(n_wall * n_p, np.int32)
-    wi = np.empty(n_wall * n_p, np.int32)
-    mw = 0
-    for j in range(n_wall):
-        for i in range(n_p):
-            if w_near[j, i] != 0:
-                wj[mw] = j
-                wi[mw] = i
-                touched[i] = 1
-                mw += 1
+    wj, wi = _list_walls(w_near, touched)
 
     # each listed pair's data in one row (the sweeps read them in order, not scattered
     # over (colours, particles) arrays): the velocity solve's and the correction's alone
@@ -403,7 +403,7 @@ def _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impac
             touched[i] = touched[p] = 1
             r = fo[s]
             r[0], r[1], r[2], r[3], r[4], r[5] = n[c, i, 0], n[c, i, 1], gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
-    return fv, iv, fo, io, v_end, n_end, wj[:mw], wi[:mw], touched
+    return fv, iv, fo, io, v_end, n_end, wj, wi, touched
 
 
 @njit(cache=True, error_model="numpy")
@@ -809,38 +809,6 @@ def operands(args, b, like, n_p, n_col, n_wall):
 
 
 @njit(cache=True)
-def _listed(args, rets, like, b, n_p, n_col, n_wall):
-    """Member b of a batch of ``solve`` calls, listed: ``_solve_listed``'s operands."""
-    cn, cw = n_col * n_p, n_wall * n_p
-    pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
-    vel = member(rets, 0, b, 2 * n_p, like).reshape(pv)
-    omg = member(rets, 1, b, n_p, like)
-    vs = member(rets, 2, b, 2 * n_p, like).reshape(pv)
-    pn = member(rets, 3, b, cn, like).reshape(pc)
-    pt = member(rets, 4, b, cn, like).reshape(pc)
-    wpn = member(rets, 5, b, cw, like).reshape(pw)
-    wpt = member(rets, 6, b, cw, like).reshape(pw)
-    vel[:] = member(args, 0, b, 2 * n_p, like).reshape(pv)
-    omg[:] = member(args, 1, b, n_p, like)
-    vs[:] = 0
-    shift = member(rets, 10, b, 2 * n_p, like).reshape(pv)
-    shift[:] = 0
-    pn[:] = member(args, 2, b, cn, like).reshape(pc)
-    pt[:] = member(args, 3, b, cn, like).reshape(pc)
-    wpn[:] = member(args, 4, b, cw, like).reshape(pw)
-    wpt[:] = member(args, 5, b, cw, like).reshape(pw)
-    (partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_valid, w_near, w_n, w_gap,
-     w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, sweeps,
-     friction) = operands(args, b, like, n_p, n_col, n_wall)
-    listing = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_near, inv_m,
-                       inv_i, pn, pt, consts[1], consts[0])
-    return ((vel, omg, vs, shift, pn, pt, wpn, wpt), listing,
-            (w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0),
-            (radius, inv_m, inv_i, mu, mu_w, consts, sweeps, friction, member(rets, 7, b, 1, like),
-             member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32)))
-
-
-@njit(cache=True)
 def _listed_at(args, rets, like, b, n_p, n_col, n_wall):
     """Member b of a batch of ``solve_at`` calls (operands in ``_native._at_operands``'
     order), listed: ``_solve_listed``'s operands."""
@@ -882,31 +850,27 @@ def _listed_at(args, rets, like, b, n_p, n_col, n_wall):
 
 
 @njit(cache=True)
-def _member(args, rets, like, b, n_p, n_col, n_wall, at):
-    """Member b of the batch: listed from its slots, or with ``at`` from its positions,
-    and then swept.  (One call of the sweeps for both: numba compiles them once per handler.)"""
-    if at:
-        head, listing, walls, tail = _listed_at(args, rets, like, b, n_p, n_col, n_wall)
-    else:
-        head, listing, walls, tail = _listed(args, rets, like, b, n_p, n_col, n_wall)
+def _member(args, rets, like, b, n_p, n_col, n_wall):
+    """Member b of the batch: listed from its positions, then swept."""
+    head, listing, walls, tail = _listed_at(args, rets, like, b, n_p, n_col, n_wall)
     _solve_listed(*head, *listing, *walls, *tail, False)
 
 
 @njit(cache=True)
-def _run(args, rets, like, at):
-    """Every member of the batch, one after another (``at``: calls from positions)."""
+def _run(args, rets, like):
+    """Every member of the batch, one after another."""
     nb, n_p, n_col, n_wall = sizes(args)
     for b in range(nb):
-        _member(args, rets, like, b, n_p, n_col, n_wall, at)
+        _member(args, rets, like, b, n_p, n_col, n_wall)
 
 
 @njit(cache=True, parallel=True)
-def _run_threads(args, rets, like, at):
+def _run_threads(args, rets, like):
     """Every member of the batch, the members shared out over numba's threads (one per
     core): they write disjoint results, so each equals its single run bit for bit."""
     nb, n_p, n_col, n_wall = sizes(args)
     for b in prange(nb):
-        _member(args, rets, like, b, n_p, n_col, n_wall, at)
+        _member(args, rets, like, b, n_p, n_col, n_wall)
 
 
 @njit(cache=True)
@@ -935,8 +899,7 @@ def _handle(frame, like):
     """The XLA_FFI_Handler's body, for arrays of ``like``'s dtype; 0 (NULL: no error)."""
     execute, args, rets = frame_buffers(frame)
     if execute:
-        at = frame[7] == N_ARGS_AT          # args.size: the call from positions
-        _run(carray(pointer(args, I64), frame[7]), carray(pointer(rets, I64), frame[12]), like, at)
+        _run(carray(pointer(args, I64), N_ARGS_AT), carray(pointer(rets, I64), N_RETS_AT), like)
     return 0
 
 
@@ -945,8 +908,7 @@ def _handle_threads(frame, like):
     """``_handle`` with the batch's members on numba's threads (``_run_threads``)."""
     execute, args, rets = frame_buffers(frame)
     if execute:
-        at = frame[7] == N_ARGS_AT
-        _run_threads(carray(pointer(args, I64), frame[7]), carray(pointer(rets, I64), frame[12]), like, at)
+        _run_threads(carray(pointer(args, I64), N_ARGS_AT), carray(pointer(rets, I64), N_RETS_AT), like)
     return 0
 
 

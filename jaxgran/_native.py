@@ -1,30 +1,27 @@
 """The Gauss-Seidel sweeps as one compiled loop over the listed contacts (CPU).
 
-``gauss_seidel`` here takes the arguments of ``_solver.gauss_seidel``, except that the
-velocities are the free ones (the kernel applies the warm start itself), and returns the
-same ``Solution`` with the impacts' shift (``_solver.impact_shift``), computed by a numba
-kernel that XLA calls through its FFI inside the compiled step: no host round trip, no
-Python per step, and nothing computed over every slot that only the listed ones need
-(the warm start and the shift over all slots were a fifth of a step: docs/performance.md,
-session 16).  The kernel first lists the slots
-that can take an impulse (``near``: a candidate of the overlap correction; ``valid``
-ones also of the velocity solve), each pair once, and then sweeps only them, colour by
-colour in the order of the vectorised passes.  Within a colour the slots form a matching,
-so visiting its pairs one after another is the same update as the vectorised pass, which
-moves every particle at once: the two solvers agree to round-off (the tests compare them).
-A sweep thus costs the listed contacts, not the colours x particles slots of the dense
-layout (docs/performance.md, session 13: 20 sweeps of a step of the paper's fall in 0.5 ms,
-against 3.3 ms for the dense vectorised passes).  The step calls ``gauss_seidel_at``, the
-same loop from the pairs' positions: it computes each listed pair's slot itself, so the
-slots' dense layout (``_solver.pair_contacts``) is computed only where a record or a
-derivative needs it (docs/performance.md, session 21).
+``gauss_seidel_at`` takes the step's neighbour list, positions, start and free velocities,
+spins and warm start, and returns the ``Solution`` of ``_solver.gauss_seidel`` with the
+impacts' shift (``_solver.impact_shift``), computed by a numba kernel that XLA calls
+through its FFI inside the compiled step: no host round trip, no Python per step, and
+nothing computed over every slot that only the listed ones need.  The kernel lists the
+pairs that can take an impulse (every candidate of the overlap correction; those of the
+velocity solve too), each pair once, computing its slot as ``_solver.pair_contacts`` would
+(session 21: the slots' dense layout was most of a step of the fall), applies the warm
+start (session 16) and sweeps only them, colour by colour in the order of the vectorised
+passes.  Within a colour the slots form a matching, so visiting its pairs one after
+another is the same update as the vectorised pass, which moves every particle at once:
+the two solvers agree to round-off (the tests compare them).  A sweep thus costs the
+listed contacts, not the colours x particles slots of the dense layout
+(docs/performance.md, sessions 13, 16, 20 and 21).
 
 Transformations: under ``jax.vmap`` one call takes the whole batch, and its members run on
 numba's threads, one per core (``member_threads``: where numba's threading layer lets
 several threads call it; ``JAXGRAN_MEMBER_THREADS=0`` keeps them on one thread): on one CPU
 device a vmapped batch thus uses every core in the sweeps, the largest part of its step.
 Derivatives: the loop is a ``custom_jvp`` whose tangent map is a primitive (``_tangent_p``),
-linear in the tangents.  Forward mode evaluates it by the tangent sweeps (``_tangents``),
+linear in the tangents, over the slots the loop computed (it writes them out when
+differentiated) and the slots' closed-form tangents.  Forward mode evaluates it by the tangent sweeps (``_tangents``),
 which replay the step's sweeps and carry each update's tangent forwards; reverse mode
 transposes it into the reverse sweeps (``_adjoint``), which replay them and walk them
 backwards: each one more compiled loop over the same listed contacts, not the dense
@@ -54,7 +51,7 @@ from jax.custom_derivatives import SymbolicZero
 
 from ._solver import Contacts, Solution, pair_slots_jvp, inverse_masses
 
-__all__ = ["gauss_seidel", "gauss_seidel_at", "kernel_operands", "kernel_for", "registered"]
+__all__ = ["gauss_seidel_at", "kernel_operands", "kernel_for", "registered"]
 
 
 def kernel_for(solver) -> str:
@@ -136,21 +133,9 @@ def _batched_target(kind, dtype) -> str:
     return registered(kind + "_threads" if member_threads() else kind, dtype)
 
 
-def gauss_seidel(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
-    """``_solver.gauss_seidel`` (without ``accelerate``) by the compiled loop, from the free
-    velocities and spins ``vel``, ``omg`` (the warm start ``warm`` not yet applied); its
-    ``Solution`` with ``shift`` (``swept``: the particles with a listed contact)."""
-    floats, others, static = kernel_operands(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol,
-                                             friction, relax, dt)
-    v, om, vs, pn, pt, w_pn, w_pt, res, k, swept, shift = _kernel(floats, others, static)
-    if walls is None:
-        w_pn, w_pt = warm[2], warm[3]
-    return Solution(v, om, vs, (pn, pt, w_pn, w_pt), res, k, swept, shift)
-
-
 def gauss_seidel_at(vel, omg, partner, x, x_lo, v, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax,
                     dt, v_rest):
-    """``gauss_seidel`` from the pairs' positions instead of their slots: the loop computes
+    """``_solver.gauss_seidel`` from the pairs' positions instead of their slots: the loop computes
     the geometry of each listed pair itself, once (``_loop.solve_at``), as
     ``_solver.pair_contacts(cache, x, v, omg, radius, mass, q, params, dt, v_rest)`` would
     for every slot, so that no step spends anything on the slots' dense layout.
@@ -159,7 +144,7 @@ def gauss_seidel_at(vel, omg, partner, x, x_lo, v, walls, warm, params, mass, ra
     pair impulses and the walls' warm start.  Returns (``Solution``, the pairs' impact
     flags (C, N), the largest overlap of a candidate pair, m).  Derivatives: the loop's
     tangent map from these slots, and the slots' own in closed form
-    (``_solver.pair_slots_jvp``): ``gauss_seidel``'s."""
+    (``_solver.pair_slots_jvp``)."""
     dtype = vel.dtype
     static = (int(sweeps), float(tol), bool(friction), float(relax), float(dt), float(v_rest), float(q))
     x_lo = jnp.zeros_like(x) if x_lo is None else x_lo
@@ -273,21 +258,14 @@ def _kernel_at_jvp(static, primals, tangents):
 
 
 def kernel_operands(vel, omg, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, relax, dt):
-    """(floats, others, static): ``gauss_seidel``'s arguments as the loop takes them (in
+    """(floats, others, static): the sweeps' arguments over given slots, as the loop takes them (in
     ``_ffi_operands``' order; a scene without walls gets empty wall slots)."""
     dtype = vel.dtype
-    n_p = vel.shape[0]
     inv_m, inv_i = inverse_masses(mass, radius, q)
     pn, pt, wall_pn, wall_pt = warm
-    if walls is None:
-        none = jnp.zeros((0, n_p), dtype)
-        flags = jnp.zeros((0, n_p), jnp.bool_)
-        walls_ = Contacts(flags, flags, flags, jnp.zeros((0, n_p, 2), dtype), none, none, none, none, none, none,
-                          none, flags, none, none)
-        w_pn = w_pt = none
-    else:
-        walls_, w_pn, w_pt = walls, wall_pn, wall_pt
-    c, w = pairs, walls_
+    w, empty = _walls_or_empty(walls, vel)
+    w_pn, w_pt = (wall_pn, wall_pt) if walls is not None else (empty, empty)
+    c = pairs
     floats = (vel, omg, pn, pt, w_pn, w_pt, c.n, c.gap, radius, c.inv_mn, c.inv_mt, c.target_n, c.target_t, c.tau,
               c.un0, w.n, w.gap, w.inv_mn, w.inv_mt, w.target_n, w.target_t, w.tau, w.un0,
               inv_m, inv_i, params.mu, params.mu_wall)
@@ -315,17 +293,6 @@ def _ffi_operands(floats, others, static):
             inv_m, inv_i, mu, mu_w, consts, ints)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
-def _kernel(floats, others, static):
-    vel, omg, pn, pt, w_pn, w_pt = floats[:6]
-    dtype = vel.dtype
-    shape = lambda a, dt_=dtype: jax.ShapeDtypeStruct(a.shape, dt_)
-    out = (shape(vel), shape(omg), shape(vel), shape(pn), shape(pt), shape(w_pn), shape(w_pt),
-           jax.ShapeDtypeStruct((), dtype), jax.ShapeDtypeStruct((), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
-           shape(vel))
-    return _call(out, *_ffi_operands(floats, others, static))
-
-
 def _call(out, *ops):
     """The sweeps' FFI call; under ``vmap`` the batched handler (``_batched_target``)."""
     dtype = ops[0].dtype
@@ -341,17 +308,6 @@ def _call(out, *ops):
         res = jax.ffi.ffi_call(_batched_target("gauss_seidel", dtype), shapes, vmap_method="broadcast_all")(*ops)
         return tuple(res), (True,) * len(out)
     return call(*ops)
-
-
-@_kernel.defjvp
-def _kernel_jvp(static, primals, tangents):
-    floats, others = primals
-    out = _kernel(floats, others, static)
-    d = _tangent_p.bind(*floats, *others, *tangents[0], static=static, lead=0)
-    res, k, swept = out[7:10]
-    int_zero = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)
-    # the residual is a diagnostic: its derivative is taken as zero
-    return out, tuple(d[:7]) + (jnp.zeros_like(res), int_zero(k), int_zero(swept), d[7])
 
 
 # The tangent map of the sweeps, a primitive linear in its last operands (the floats'

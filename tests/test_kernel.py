@@ -1,7 +1,9 @@
-"""The compiled sweep loop (``Solver(kernel="numba")``, ``jaxgran._native``) makes the very
-updates of the vectorised colour passes (``kernel="xla"``), with the warm start before them
-and the impacts' shift after: the same impulses and shift to float round-off on the paper's
-pile, and under ``vmap`` each member's own result (its derivatives: ``test_adjoint``)."""
+"""The compiled sweep loop (``Solver(kernel="numba")``, ``jaxgran._native``), which computes
+the pairs' slots itself from their positions, makes the very updates of the vectorised
+colour passes (``kernel="xla"``) over XLA's slots, with the warm start before them and the
+impacts' shift after: the same impacts, impulses and shift to float round-off on the
+paper's pile (a gap's rounding allowed where it matters), and under ``vmap`` each member's
+own result (its derivatives: ``test_adjoint``)."""
 
 import dataclasses
 import os
@@ -43,26 +45,28 @@ def prepared(scene, params, state, solver, friction=True):
 
 @functools.partial(jax.jit, static_argnames=("q", "kernel", "sweeps", "tol", "friction", "v_rest"))
 def solved(args, params, mass, radius, q, *, kernel, sweeps=20, tol=0.0, friction=True, v_rest=None):
-    """The step's solution by ``kernel``: the loop from the free velocities (over the slots,
-    "numba", or from the positions, "positions": the step's, see ``from_positions``), the
-    vectorised passes from the start velocities and then ``_solver.impact_shift``."""
+    """The step's solution by ``kernel``: the loop ("numba", ``_native.gauss_seidel_at``:
+    from the positions and the free velocities, see ``by_the_loop``), or the vectorised
+    passes over XLA's slots from the start velocities and then ``_solver.impact_shift``."""
     v0, w0, pairs, walls, warm, (v_free, omega), at = args
-    if kernel == "positions":
+    if kernel == "numba":
         partner, x, x_lo, v, warm_at = at
         sol, impact, overlap = _native.gauss_seidel_at(v_free, omega, partner, x, x_lo, v, walls, warm_at, params, mass,
                                                        radius, q, sweeps, tol, friction, 0.2, DT, v_rest)
         return sol._replace(pair_impact=impact, pair_overlap=overlap)
-    if kernel == "numba":
-        return _native.gauss_seidel(v_free, omega, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction,
-                                    0.2, DT)
     sol = _solver.gauss_seidel(v0, w0, pairs, walls, warm, params, mass, radius, q, sweeps, tol, friction, 0.2, DT)
     return sol._replace(shift=_solver.impact_shift(pairs, walls, sol.impulses, 1 / mass, DT))
 
 
-def from_positions(args, params, scene, **kw):
-    """``solved`` by the loop from positions, the step's kernel (``_native.gauss_seidel_at``)."""
-    return solved(args, params, scene.mass, scene.radius, scene.q, kernel="positions",
+def by_the_loop(args, params, scene, **kw):
+    """``solved`` by the step's loop."""
+    return solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba",
                   v_rest=_step.resting_speed(scene, XLA), **kw)
+
+
+def by_the_passes(args, params, scene, **kw):
+    """``solved`` by the vectorised passes."""
+    return solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", **kw)
 
 
 def assert_round_off(a, b, rel=1e-5, gap=0.0):
@@ -82,16 +86,6 @@ def assert_round_off(a, b, rel=1e-5, gap=0.0):
             np.testing.assert_allclose(y, x, rtol=0, atol=rel * scale + extra + 1e-30, err_msg=name)
 
 
-def test_numba_kernel_equals_the_vectorised_passes_at_the_release():
-    scene, params, state = released_pile()
-    args = prepared(scene, params, state, XLA)
-    assert int(jnp.sum(args[2].impact)) > 100 and int(jnp.sum(args[3].valid)) > 0
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
-    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
-    assert float(jnp.max(a.impulses[2])) > 0          # the walls took part
-    assert_round_off(a, b)
-
-
 def gap_round_off(scene, dtype=jnp.float32):
     """m: one rounding of a gap, ulp(2 r).  The loop from positions computes the gaps
     itself, to an ulp or two of XLA's; where a gap is (nearly) closed, the overlap
@@ -99,6 +93,25 @@ def gap_round_off(scene, dtype=jnp.float32):
     root of d^2 - (r_a + r_b)^2, which cancels) at 1/|u_n|, and with it the impact's
     shift at its velocity change over |u_n|: about one rounding of the gap too."""
     return float(jnp.finfo(dtype).eps) * 2 * float(jnp.max(scene.radius))
+
+
+def warm_everywhere(state):
+    """``state`` with last step's impulses at every slot of its cache, equal at a pair's
+    two slots, as a step leaves them."""
+    c = state.contacts
+    return state.replace(contacts=dataclasses.replace(
+        c, pn=jnp.full_like(c.pn, 1e-7), pt=jnp.full_like(c.pt, -3e-8), wall_pn=jnp.full_like(c.wall_pn, 2e-7),
+        wall_pt=jnp.full_like(c.wall_pt, 4e-8)))
+
+
+def assert_the_loop_equals_the_passes(args, params, scene, rel=1e-5, dtype=jnp.float32, **kw):
+    """The loop against the vectorised passes over XLA's slots: the solution to round-off
+    (``assert_round_off``, a gap's rounding allowed), the same impacts and the same largest
+    overlap; returns (passes' solution, loop's solution)."""
+    a, b = by_the_passes(args, params, scene, **kw), by_the_loop(args, params, scene, **kw)
+    assert_round_off(a, b, rel=rel, gap=gap_round_off(scene, dtype))
+    assert_the_slots_flags(b, args)
+    return a, b
 
 
 def assert_the_slots_flags(b, args):
@@ -110,62 +123,33 @@ def assert_the_slots_flags(b, args):
     assert abs(float(b.pair_overlap) - overlap) <= 4 * float(jnp.finfo(pairs.gap.dtype).eps) * 1e-3
 
 
-def test_the_loop_from_positions_equals_the_vectorised_passes_at_the_release():
+def test_numba_kernel_equals_the_vectorised_passes_at_the_release():
     scene, params, state = released_pile()
     args = prepared(scene, params, state, XLA)
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
-    b = from_positions(args, params, scene)
-    assert int(jnp.sum(b.pair_impact)) > 100 and float(b.pair_overlap) > 0
-    assert_round_off(a, b, gap=gap_round_off(scene))
-    assert_the_slots_flags(b, args)
+    assert int(jnp.sum(args[2].impact)) > 100 and int(jnp.sum(args[3].valid)) > 0
+    a, b = assert_the_loop_equals_the_passes(args, params, scene)
+    assert float(jnp.max(a.impulses[2])) > 0          # the walls took part
+    assert float(b.pair_overlap) > 0
 
 
-def test_the_loop_from_positions_takes_the_warm_start_of_the_velocity_solves_pairs_only():
-    scene, params, state = released_pile()
-    c = state.contacts
-    # an impulse at every slot of the cache: those of pairs out of the velocity solve are not applied
-    warm = dataclasses.replace(c, pn=jnp.full_like(c.pn, 1e-7), pt=jnp.full_like(c.pt, -3e-8),
-                               wall_pn=jnp.full_like(c.wall_pn, 2e-7), wall_pt=jnp.full_like(c.wall_pt, 4e-8))
-    args = prepared(scene, params, state.replace(contacts=warm), XLA)
-    assert not bool(jnp.all(args[2].valid | (args[2].partner >= state.x.shape[0])))
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
-    b = from_positions(args, params, scene)
-    assert_round_off(a, b, gap=gap_round_off(scene))
-
-
-def test_the_loop_from_positions_equals_the_vectorised_passes_without_friction():
+def test_numba_kernel_equals_the_vectorised_passes_without_friction():
     scene, params, state = released_pile()
     args = prepared(scene, params, state, XLA, False)
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", friction=False)
-    b = from_positions(args, params, scene, friction=False)
-    assert_round_off(a, b, gap=gap_round_off(scene))
+    _, b = assert_the_loop_equals_the_passes(args, params, scene, friction=False)
+    # friction off: no tangential impulse and no spin change is computed
     np.testing.assert_array_equal(np.asarray(b.omega), np.asarray(args[5][1]))
     assert not np.any(np.asarray(b.impulses[1]))
 
 
 @pytest.mark.slow
-def test_the_loop_from_positions_equals_the_vectorised_passes_in_float64(x64):
+def test_numba_kernel_equals_the_vectorised_passes_in_float64(x64):
     scene, params, state = falling_pile("b", n=200, relaxed=False)
     solver = XLA.replace(sweeps=10)
     state = jg.init_contacts(scene, state, solver)
     state, _ = jg.simulate(scene, params, state, solver, 50 * DT, record=(), progress=False)
     args = prepared(scene, params, state, solver)
     assert args[0].dtype == jnp.float64 and args[6][2] is None      # no low-order part in float64
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", sweeps=10)
-    b = from_positions(args, params, scene, sweeps=10)
-    assert_round_off(a, b, rel=1e-12, gap=gap_round_off(scene, jnp.float64))
-    assert_the_slots_flags(b, args)
-
-
-def test_the_loop_from_positions_under_vmap_gives_each_members_own_result():
-    scene, params, state = released_pile()
-    args = prepared(scene, params, state, XLA)
-    eps = jnp.array([0.2, 0.9], jnp.float32)
-    run = lambda e: from_positions(args, params.replace(eps=e, mu=2 * e), scene)
-    batch = jax.vmap(run)(eps)
-    for k, e in enumerate(eps):
-        for x, y in zip(jax.tree_util.tree_leaves(run(e)), jax.tree_util.tree_leaves(batch), strict=True):
-            np.testing.assert_array_equal(np.asarray(y)[k], np.asarray(x))
+    assert_the_loop_equals_the_passes(args, params, scene, rel=1e-12, dtype=jnp.float64, sweeps=10)
 
 
 @functools.lru_cache(maxsize=None)
@@ -197,79 +181,42 @@ def test_slots_whose_update_cannot_change_anything_sleep_and_change_no_result():
     assert n_walls > 50 and first[2] > 50
     # walls and correction candidates that changed nothing are not visited again
     assert last[0] < n_walls / 4 and last[2] < first[2] / 2
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
-    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
-    assert_round_off(a, b)
+    assert_the_loop_equals_the_passes(args, params, scene)
 
 
-def test_the_loop_from_positions_equals_the_vectorised_passes_8_ms_into_the_fall():
+def test_numba_kernel_equals_the_vectorised_passes_8_ms_into_the_fall():
     scene, params, state = falling_pile_8ms()
-    args = prepared(scene, params, state, XLA)
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
-    b = from_positions(args, params, scene)
-    assert_round_off(a, b, gap=gap_round_off(scene))
-    assert_the_slots_flags(b, args)
+    assert_the_loop_equals_the_passes(prepared(scene, params, state, XLA), params, scene)
 
 
-def test_numba_kernel_applies_the_warm_start_as_the_vectorised_passes():
+def test_numba_kernel_applies_the_warm_start_of_the_velocity_solves_pairs_as_the_vectorised_passes():
     scene, params, state = released_pile()
-    c = state.contacts
-    # last step's impulses at every slot, equal at a pair's two slots, as a step leaves them
-    warm = dataclasses.replace(c, pn=jnp.full_like(c.pn, 1e-7), pt=jnp.full_like(c.pt, -3e-8),
-                               wall_pn=jnp.full_like(c.wall_pn, 2e-7), wall_pt=jnp.full_like(c.wall_pt, 4e-8))
-    args = prepared(scene, params, state.replace(contacts=warm), XLA)
+    # an impulse at every slot of the cache: those of pairs out of the velocity solve are not applied
+    args = prepared(scene, params, warm_everywhere(state), XLA)
+    assert not bool(jnp.all(args[2].valid | (args[2].partner >= state.x.shape[0])))
     assert float(jnp.max(jnp.abs(args[0] - args[5][0]))) > 0       # the warm start moves the velocities
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla")
-    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba")
+    a, _ = assert_the_loop_equals_the_passes(args, params, scene)
     assert float(jnp.max(jnp.abs(a.shift))) > 0                     # impacts shifted to their time of impact
-    assert_round_off(a, b)
-
-
-def test_numba_kernel_equals_the_vectorised_passes_without_friction():
-    scene, params, state = released_pile()
-    args = prepared(scene, params, state, XLA, False)
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", friction=False)
-    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", friction=False)
-    assert_round_off(a, b)
-    # friction off: no tangential impulse and no spin change is computed
-    np.testing.assert_array_equal(np.asarray(b.omega), np.asarray(args[5][1]))
-    assert not np.any(np.asarray(b.impulses[1]))
-
-
-@pytest.mark.slow
-def test_numba_kernel_equals_the_vectorised_passes_in_float64(x64):
-    scene, params, state = falling_pile("b", n=200, relaxed=False)
-    solver = XLA.replace(sweeps=10)
-    state = jg.init_contacts(scene, state, solver)
-    state, _ = jg.simulate(scene, params, state, solver, 50 * DT, record=(), progress=False)
-    args = prepared(scene, params, state, solver)
-    assert args[0].dtype == jnp.float64 and int(jnp.sum(args[2].valid)) > 0
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", sweeps=10)
-    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", sweeps=10)
-    assert_round_off(a, b, rel=1e-12)
 
 
 def test_numba_kernel_stops_at_the_same_sweep_with_tol():
     scene, params, state = released_pile()
     args = prepared(scene, params, state, XLA)
-    a = solved(args, params, scene.mass, scene.radius, scene.q, kernel="xla", sweeps=100, tol=1e-4)
-    b = solved(args, params, scene.mass, scene.radius, scene.q, kernel="numba", sweeps=100, tol=1e-4)
-    assert 1 < int(a.sweeps) < 100
-    assert int(b.sweeps) == int(a.sweeps)
-    assert_round_off(a, b)
+    a, b = assert_the_loop_equals_the_passes(args, params, scene, sweeps=100, tol=1e-4)
+    assert 1 < int(a.sweeps) < 100 and int(b.sweeps) == int(a.sweeps)
 
 
 def test_numba_kernel_under_vmap_gives_each_members_own_result():
     scene, params, state = released_pile()
     args = prepared(scene, params, state, XLA)
     mus = jnp.array([0.0, 0.3, 1.0], jnp.float32)
-    batch = jax.vmap(lambda mu: solved(args, params.replace(mu=mu), scene.mass, scene.radius, scene.q,
-                                       kernel="numba"))(mus)
+    # eps too: the loop computes the slots' targets from it
+    run = lambda mu: by_the_loop(args, params.replace(mu=mu, eps=0.9 - 0.5 * mu), scene)
+    batch = jax.vmap(run)(mus)
     # the batch ran through the handler of batched calls exactly when its members share threads
     assert ("jaxgran_gauss_seidel_threads_float32" in _native._HANDLERS) == _native.member_threads()
     for k, mu in enumerate(mus):
-        one = solved(args, params.replace(mu=mu), scene.mass, scene.radius, scene.q, kernel="numba")
-        for x, y in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(batch), strict=True):
+        for x, y in zip(jax.tree_util.tree_leaves(run(mu)), jax.tree_util.tree_leaves(batch), strict=True):
             np.testing.assert_array_equal(np.asarray(y)[k], np.asarray(x))
 
 
@@ -277,8 +224,7 @@ def test_numba_kernel_under_nested_vmap_gives_each_members_own_result():
     scene, params, state = released_pile()
     args = prepared(scene, params, state, XLA)
     mus, mu_walls = jnp.array([0.0, 1.0], jnp.float32), jnp.array([0.1, 0.5, 2.0], jnp.float32)
-    one = lambda mu, mu_wall: solved(args, params.replace(mu=mu, mu_wall=mu_wall), scene.mass, scene.radius,
-                                     scene.q, kernel="numba").vel
+    one = lambda mu, mu_wall: by_the_loop(args, params.replace(mu=mu, mu_wall=mu_wall), scene).vel
     batch = jax.vmap(lambda mu: jax.vmap(lambda mw: one(mu, mw))(mu_walls))(mus)
     assert batch.shape == (2, 3) + args[0].shape
     for a, mu in enumerate(mus):
