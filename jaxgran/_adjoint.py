@@ -24,7 +24,7 @@ __all__ = ["adjoint", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
 N_VJP_ARGS, N_VJP_RETS = N_ARGS + 8, 27
 """Operands: the forward call's, then the cotangents of its results vel, omega, v_split,
 pn, pt, wall_pn, wall_pt, shift.  Results: the cotangents of its floating operands, in their
-order (``floats`` in ``_native.gauss_seidel``)."""
+order (``floats`` of ``_native.kernel_operands``)."""
 
 # columns of a listed pair's derivative accumulator
 _GX, _GY, _GIMN, _GMN, _GMT, _GTN, _GTT, _GGAP, _GUN0, _GTOI, _GRI, _GRP, _GMI, _GMP, _GII, _GIP = range(16)

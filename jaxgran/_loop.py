@@ -314,7 +314,7 @@ def replay(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radiu
 @njit(cache=True)
 def floats_at(ptrs, k0, b, like, n_p, n_col, n_wall):
     """Member b of buffers k0 .. k0 + 26, shaped as the call's floating operands (``floats``
-    in ``_native.gauss_seidel``: mu and mu_wall as arrays of one)."""
+    of ``_native.kernel_operands``: mu and mu_wall as arrays of one)."""
     cn, cw = n_col * n_p, n_wall * n_p
     pc, pw = (n_col, n_p), (n_wall, n_p)
     f = lambda k, size: member(ptrs, k0 + k, b, size, like)

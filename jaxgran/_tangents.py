@@ -23,7 +23,7 @@ __all__ = ["tangent", "make_handler", "N_JVP_ARGS", "N_JVP_RETS"]
 
 N_JVP_ARGS, N_JVP_RETS = N_ARGS + 27, 8
 """Operands: the forward call's, then the tangents of its floating operands in their order
-(``floats`` in ``_native.gauss_seidel``).  Results: the tangents of its results vel, omega,
+(``floats`` of ``_native.kernel_operands``).  Results: the tangents of its results vel, omega,
 v_split, pn, pt, wall_pn, wall_pt, shift."""
 
 
