@@ -49,7 +49,7 @@ from jax.interpreters import ad, batching, mlir
 
 from jax.custom_derivatives import SymbolicZero
 
-from ._solver import Contacts, Solution, pair_slots_jvp, inverse_masses
+from ._solver import Contacts, Solution, compensated, inverse_masses, pair_slots_jvp
 
 __all__ = ["gauss_seidel_at", "kernel_operands", "kernel_for", "registered"]
 
@@ -172,7 +172,7 @@ def _walls_or_empty(walls, vel):
 
 
 def _at_operands(static, geometry, floats, walls, w_pn, w_pt, mu, mu_w, partner):
-    """``gauss_seidel_at``'s call operands in ``_loop._member_at``'s order (``N_ARGS_AT``)."""
+    """``gauss_seidel_at``'s call operands in ``_loop._listed_at``'s order (``N_ARGS_AT``)."""
     vel, omg, pn0, pt0, x, x_lo, v, radius, mass, eps, beta0 = floats
     sweeps, tol, friction, relax, dt, v_rest, q = static
     dtype = vel.dtype
@@ -201,7 +201,7 @@ def _at_results(floats, walls_pn, partner, geometry):
 
 
 def _at_call(static, geometry, floats, walls, w_pn, w_pt, mu, mu_w, partner):
-    """The loop's FFI call from positions (the handler tells it by its operand count)."""
+    """The loop's FFI call from positions, with the slots written out if ``geometry``."""
     ops = _at_operands(static, geometry, floats, walls, w_pn, w_pt, mu, mu_w, partner)
     return _call(_at_results(floats, ops[4], partner, geometry), *ops)
 
@@ -226,13 +226,13 @@ def _kernel_at_jvp(static, primals, tangents):
     g = [a.reshape(shp + ((2,) if i == 0 else ())) for i, a in enumerate(out[13:])]
     valid, near, impact = g[8] != 0, g[9] != 0, out[11] != 0
     pairs = Contacts(partner, valid, near, g[0], g[1], g[1], g[1], g[2], g[3], g[4], g[5], impact, g[6], g[7])
-    compensated = jnp.dtype(x.dtype).itemsize < 8
+    lo = compensated(x)
     zero = lambda t, like: jnp.zeros_like(like) if isinstance(t, SymbolicZero) else t
     sym = lambda like: SymbolicZero(jax.typeof(like).to_tangent_aval())
     dx, dlo, dv, domg, drad, dmass, deps, dbeta0 = (dfl[4], dfl[5], dfl[6], dfl[1], dfl[7], dfl[8], dfl[9], dfl[10])
-    _, dpairs = pair_slots_jvp(dt, v_rest, (partner, x, x_lo if compensated else None, v, omg, radius, mass, q, eps,
+    _, dpairs = pair_slots_jvp(dt, v_rest, (partner, x, x_lo if lo else None, v, omg, radius, mass, q, eps,
                                              beta0),
-                                (None, dx, dlo if compensated else None, dv, domg, drad, dmass,
+                                (None, dx, dlo if lo else None, dv, domg, drad, dmass,
                                  sym(jnp.asarray(q, x.dtype)), deps, dbeta0))
     keep = lambda a: jnp.where(valid, a, 0)
     warm = (keep(pn0), keep(pt0) if friction else jnp.zeros_like(pt0), w_pn, w_pt)
