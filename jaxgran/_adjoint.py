@@ -1,4 +1,4 @@
-"""The reverse sweeps: the vector-Jacobian product of ``_loop.solve`` (numba), and the
+"""The reverse sweeps: the vector-Jacobian product of ``_loop.solve_at`` (numba), and the
 XLA FFI handler that calls it (``_native`` binds it as the transpose of the sweeps'
 tangent map).
 
@@ -7,24 +7,28 @@ update started from), then walks the log backwards, each update's local derivati
 taken by hand: the same piecewise-linear maps as ``_solver._pass`` (Signorini, the
 Coulomb clip, the overlap correction's projections), with JAX's convention at a tie of
 ``max``/``min`` (half to each side), so that the result equals reverse mode through the
-vectorised passes to round-off (the tests compare them).  Its cost is about two
-forward solves of the listed contacts.  The residual is a diagnostic: its derivative is
-taken as zero.
+vectorised passes to round-off (the tests compare them); the listed slots' cotangents
+then pass to the positions, velocities and parameters they are made of (``slots_back``,
+the transpose of ``_tangents.slots_dot``), only for the slots the sweeps changed.  Its
+cost is about two forward solves of the listed contacts.  The residual is a diagnostic:
+its derivative is taken as zero.
 """
 
 import numpy as np
 from numba import carray, cfunc, njit, prange
 
-from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS, NX, NY, PN, PT, RI, RP, SIGNATURE, TN, TOI,
-                    TT, UN0, floats_at, frame_buffers, impulse, max_slope, operands, pointer, replay, results_at,
-                    sizes, start_threads, state_at)
+from ._loop import (F32, F64, GAP, I64, II, IMN, IP, MI, MN, MP, MT, N_ARGS_AT, NX, NY, PN, PT, RI, RP,
+                    SIGNATURE, TN, TOI, TT, UN0, at_floats, at_operands, frame_buffers, impulse, max_slope, pointer,
+                    replay_at, results_at, sizes, start_threads)
+from ._native import AT_FLOATS
+from ._tangents import DGAP, DIMN, DIMT, DNX, DNY, DTAU, DTN, DTT, DUN, pair_parts, slot_rows
 
-__all__ = ["adjoint", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
+__all__ = ["adjoint", "slots_back", "make_handler", "N_VJP_ARGS", "N_VJP_RETS"]
 
-N_VJP_ARGS, N_VJP_RETS = N_ARGS + 8, 27
-"""Operands: the forward call's, then the cotangents of its results vel, omega, v_split,
-pn, pt, wall_pn, wall_pt, shift.  Results: the cotangents of its floating operands, in their
-order (``floats`` of ``_native.kernel_operands``)."""
+N_VJP_ARGS, N_VJP_RETS = N_ARGS_AT + 8, len(AT_FLOATS)
+"""Operands: the step's call's (``_native._at_operands``), then the cotangents of its results
+vel, omega, v_split, pn, pt, wall_pn, wall_pt, shift.  Results: the cotangents of its
+floating operands ``AT_FLOATS``."""
 
 # columns of a listed pair's derivative accumulator
 _GX, _GY, _GIMN, _GMN, _GMT, _GTN, _GTT, _GGAP, _GUN0, _GTOI, _GRI, _GRP, _GMI, _GMP, _GII, _GIP = range(16)
@@ -80,28 +84,26 @@ def _split_back(a_split, big_g, relax, inv_dt, zero, half, one):
 
 
 @njit(cache=True, error_model="numpy")
-def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
-            tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
-            inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
-            c_vel, c_omg, c_vs, c_pn, c_pt, c_wpn, c_wpt, c_shift,
-            a_vel, a_omg, a_pn, a_pt, a_wpn, a_wpt, a_n, a_gap, a_r, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0,
-            a_wn, a_wgap, a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0, a_im, a_ii, a_mu, a_muw):
-    """One member: from the cotangents ``c_*`` of ``solve``'s results (velocities, spins,
-    split velocities, pair and wall impulses, the impacts' shift), the cotangents ``a_*``
-    of its floating operands, in ``solve``'s order."""
-    for a in (a_pn, a_pt, a_wpn, a_wpt, a_gap, a_imn, a_imt, a_tn, a_tt, a_tau, a_un0, a_wgap, a_wimn, a_wimt,
-              a_wtn, a_wtt, a_wtau, a_wun0):
+def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, beta0, w_valid, w_near, w_n, w_gap,
+            w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, geo, sweeps,
+            friction, c_vel, c_omg, c_vs, c_pn, c_pt, c_wpn, c_wpt, c_shift,
+            a_vel, a_omg, a_pn, a_pt, a_wpn, a_wpt, a_x, a_lo, a_v, a_r, a_im, a_ii, a_eps, a_beta0, a_mu, a_muw,
+            a_wn, a_wgap, a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0):
+    """One member: from the cotangents ``c_*`` of ``_loop.solve_at``'s results (velocities,
+    spins, split velocities, pair and wall impulses, the impacts' shift), the cotangents
+    ``a_*`` of its floating operands, in the order of ``_native.AT_FLOATS``: the listed
+    slots' own pass to the positions, velocities and parameters they are made of
+    (``slots_back``)."""
+    for a in (a_pn, a_pt, a_wpn, a_wpt, a_wgap, a_wimn, a_wimt, a_wtn, a_wtt, a_wtau, a_wun0):
         a[:] = 0
     for a1 in (a_r, a_im, a_ii):
         a1[:] = 0
-    a_n[:] = 0
     a_wn[:] = 0
     zero, half_dt, relax, inv_dt, half, one = consts[0], consts[1], consts[3], consts[6], consts[7], consts[8]
     n_col, n_p = partner.shape
-    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at, wpn, wpt = replay(
-        vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau,
-        un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu,
-        mu_w, consts, sweeps, friction)
+    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at, wpn, wpt, impact = replay_at(
+        vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, beta0, w_valid, w_near, w_n, w_gap,
+        w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, geo, sweeps, friction)
     mv, mo, mw = fv.shape[0], fo.shape[0], wj.shape[0]
     dtype = vel0.dtype
 
@@ -374,8 +376,10 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
     _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, apt, ga, a_pt, w_n, inv_m, inv_i,
                radius, a_wpn, a_wpt, a_wn, a_im, a_r, a_ii, friction)
 
-    _into_operands(fv, iv, fo, io, v_end, n_end, impact, apn, apt, ga, go, a_pn, a_pt, a_n, a_imn, a_imt, a_tn,
-                   a_tt, a_gap, a_un0, a_tau, a_r, a_im, a_ii, friction)
+    _into_slots(fv, iv, v_end, apn, apt, ga, a_pn, a_pt, a_r, a_im, a_ii, friction)
+    ends, rows, hit = slot_rows(fv, iv, fo, io, v_end, impact)
+    slots_back(ends, rows, hit, _slot_cotangents(fv, fo, ga, go, hit), x, x_lo, v, omg0, radius, eps, beta0, geo[1],
+               consts, a_x, a_lo, a_v, a_omg, a_r, a_im, a_eps, a_beta0)
     a_mu[0] = amu
     a_muw[0] = amuw
 
@@ -418,7 +422,7 @@ def _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, a
         for s in range(v_end[c], v_end[c + 1]):
             i, p = iv[s, 0], iv[s, 1]
             r, h = fv[s], ga[s]
-            p_n, p_t = pn0[c, i], pt0[c, i]
+            p_n, p_t = pn0[c, i], pt0[c, i] if friction else pn0[c, i] * 0
             bx, by = r[MI] * a_vel[i, 0] - r[MP] * a_vel[p, 0], r[MI] * a_vel[i, 1] - r[MP] * a_vel[p, 1]
             _impulse_back(p_n, p_t, r[NX], r[NY], bx, by, h, apn, apt, a_pt, c, i, s, friction)
             ix, iy = impulse(p_n, p_t, r[NX], r[NY])
@@ -445,50 +449,118 @@ def _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, a
 
 
 @njit(cache=True, error_model="numpy")
-def _into_operands(fv, iv, fo, io, v_end, n_end, impact, apn, apt, ga, go, a_pn, a_pt, a_n, a_imn, a_imt, a_tn,
-                   a_tt, a_gap, a_un0, a_tau, a_r, a_im, a_ii, friction):
-    """``adjoint``: each listed slot's derivatives into its operands (a pair's at its lower end)."""
-    n_col = v_end.shape[0] - 1
-    for c in range(n_col):
+def _into_slots(fv, iv, v_end, apn, apt, ga, a_pn, a_pt, a_r, a_im, a_ii, friction):
+    """``adjoint``: the listed pairs' warm starts' cotangents (at the lower end, where the
+    loop reads them; none without friction) and their ends' radii and inverse masses."""
+    if not friction:
+        a_pt[:] = 0
+    for c in range(v_end.shape[0] - 1):
         for s in range(v_end[c], v_end[c + 1]):
             i, p = iv[s, 0], iv[s, 1]
             h = ga[s]
-            mn, mt = fv[s, MN], fv[s, MT]
             a_pn[c, i] = apn[s]
             if friction:
                 a_pt[c, i] = apt[s]
-            a_n[c, i, 0] += h[_GX]
-            a_n[c, i, 1] += h[_GY]
-            a_imn[c, i] += h[_GIMN] - h[_GMN] * mn * mn
-            a_imt[c, i] += -h[_GMT] * mt * mt
-            a_tn[c, i] += h[_GTN]
-            a_tt[c, i] += h[_GTT]
-            a_gap[c, i] += h[_GGAP]
-            a_un0[c, i] += h[_GUN0]
-            if impact[c, i] != 0:
-                a_tau[c, i] -= h[_GTOI]
             a_r[i] += h[_GRI]
             a_r[p] += h[_GRP]
             a_im[i] += h[_GMI]
             a_im[p] += h[_GMP]
             a_ii[i] += h[_GII]
             a_ii[p] += h[_GIP]
-        for s in range(n_end[c], n_end[c + 1]):
-            i = io[s, 0]
-            h = go[s]
-            mn = fo[s, 4]
-            a_n[c, i, 0] += h[0]
-            a_n[c, i, 1] += h[1]
-            a_gap[c, i] += h[2]
-            a_un0[c, i] += h[3]
-            a_imn[c, i] += -h[4] * mn * mn
+
+
+@njit(cache=True, error_model="numpy")
+def _slot_cotangents(fv, fo, ga, go, hit):
+    """``adjoint``: the listed slots' cotangents (``slot_rows``' order, ``_tangents.DNX`` ...
+    columns) from their rows' accumulators."""
+    mv, mo = fv.shape[0], fo.shape[0]
+    out = np.zeros((mv + mo, 9), fv.dtype)
+    for s in range(mv):
+        h, r, o = ga[s], fv[s], out[s]
+        mn, mt = r[MN], r[MT]
+        o[DNX], o[DNY], o[DIMN], o[DIMT] = h[_GX], h[_GY], h[_GIMN] - h[_GMN] * mn * mn, -h[_GMT] * mt * mt
+        o[DTN], o[DTT], o[DGAP], o[DUN] = h[_GTN], h[_GTT], h[_GGAP], h[_GUN0]
+        if hit[s] != 0:
+            o[DTAU] = -h[_GTOI]
+    for s in range(mo):
+        h, o = go[s], out[mv + s]
+        mn = fo[s, 4]
+        o[DNX], o[DNY], o[DGAP], o[DUN], o[DIMN] = h[0], h[1], h[2], h[3], -h[4] * mn * mn
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def slots_back(ends, geo, hit, g, x, x_lo, v, omg, radius, eps, beta0, w_t, consts, a_x, a_lo, a_v, a_omg, a_r,
+               a_im, a_eps, a_beta0):
+    """The transpose of ``_tangents.slots_dot``: the cotangents ``g`` of the listed slots
+    into those of the positions (and their low-order part), start velocities, spins,
+    radii, 1/m, eps and beta0 (added to ``a_omg``, ``a_r`` and ``a_im``; the others set).
+    A slot without a cotangent (one the sweeps never changed) is skipped."""
+    zero, dt, half, one = consts[0], consts[2], consts[7], consts[8]
+    a_x[:] = zero
+    a_lo[:] = zero
+    a_v[:] = zero
+    a_eps[:] = zero
+    a_beta0[:] = zero
+    for s in range(ends.shape[0]):
+        h = g[s]
+        if (h[DNX] == zero and h[DNY] == zero and h[DIMN] == zero and h[DIMT] == zero and h[DTN] == zero
+                and h[DTT] == zero and h[DTAU] == zero and h[DGAP] == zero and h[DUN] == zero):
+            continue
+        i, p = ends[s, 0], ends[s, 1]
+        nx, ny, gap, un0, imp = geo[s, 0], geo[s, 1], geo[s, 2], geo[s, 3], hit[s] != 0
+        dx, dy, vx, vy, ux, uy, reach, tau, k_a, k_b, k_d, inv, ut, ramp = pair_parts(
+            x, x_lo, v, omg, radius, i, p, nx, ny, gap, imp, zero, half, one)
+        g_nx, g_ny, g_tn, g_tt = h[DNX], h[DNY], h[DTN], h[DTT]
+        g_imn = h[DIMN] + w_t * h[DIMT]
+        a_im[i] += g_imn
+        a_im[p] += g_imn
+        a_beta0[0] -= ut * g_tt
+        g_ut = -beta0 * g_tt
+        g_un, g_gap = h[DUN], h[DGAP]
+        if imp:
+            a_eps[0] -= un0 * g_tn
+            g_un -= eps * g_tn
+        else:
+            g_gap -= ramp * g_tn / dt
+        # u_t = v_ab.t - (r_i w_i + r_p w_p), t = (-n_y, n_x); u_n = v_ab.n
+        g_vx, g_vy = -ny * g_ut + nx * g_un, nx * g_ut + ny * g_un
+        g_nx += vy * g_ut + vx * g_un
+        g_ny += -vx * g_ut + vy * g_un
+        a_omg[i] -= radius[i] * g_ut
+        a_omg[p] -= radius[p] * g_ut
+        # n = dc / |dc|, dc = d + v_ab tau
+        nd = nx * g_nx + ny * g_ny
+        g_cx, g_cy = inv * (g_nx - nx * nd), inv * (g_ny - ny * nd)
+        g_vx += tau * g_cx
+        g_vy += tau * g_cy
+        g_tau = h[DTAU] + vx * g_cx + vy * g_cy
+        g_dx = g_cx + (k_a * dx + k_b * vx) * g_tau + ux * g_gap
+        g_dy = g_cy + (k_a * dy + k_b * vy) * g_tau + uy * g_gap
+        g_vx += (k_b * dx + k_d * vx) * g_tau
+        g_vy += (k_b * dy + k_d * vy) * g_tau
+        g_reach = -k_a * reach * g_tau - g_gap
+        a_r[i] += g_reach - omg[i] * g_ut
+        a_r[p] += g_reach - omg[p] * g_ut
+        a_x[i, 0] += g_dx
+        a_x[i, 1] += g_dy
+        a_x[p, 0] -= g_dx
+        a_x[p, 1] -= g_dy
+        a_lo[i, 0] += g_dx
+        a_lo[i, 1] += g_dy
+        a_lo[p, 0] -= g_dx
+        a_lo[p, 1] -= g_dy
+        a_v[i, 0] += g_vx
+        a_v[i, 1] += g_vy
+        a_v[p, 0] -= g_vx
+        a_v[p, 1] -= g_vy
 
 
 @njit(cache=True)
 def _member(args, rets, like, b, n_p, n_col, n_wall):
     """Member b of the batch."""
-    adjoint(*state_at(args, b, like, n_p, n_col, n_wall), *operands(args, b, like, n_p, n_col, n_wall),
-            *results_at(args, N_ARGS, b, like, n_p, n_col, n_wall), *floats_at(rets, 0, b, like, n_p, n_col, n_wall))
+    adjoint(*at_operands(args, b, like, n_p, n_col, n_wall), *results_at(args, N_ARGS_AT, b, like, n_p, n_col, n_wall),
+            *at_floats(rets, 0, b, like, n_p, n_col, n_wall))
 
 
 @njit(cache=True)

@@ -1,28 +1,26 @@
 """The Gauss-Seidel sweeps of one step as one compiled loop (numba), and the XLA FFI
 handler that calls it (``_native`` binds it into JAX).
 
-The loop makes the updates of ``_solver._pass`` in the arrays' precision (to round-off:
-see ``solve``), over the slots that can change anything, from the slots (``solve``: the
-derivative loops replay it) or from the pairs' positions (``solve_at``: the step's, which
-the FFI handler runs).  ``make_handler`` compiles the
-handler for one precision, or loads it from numba's cache next to this file (cold: about
-30 s on the 2-core development machine; cached: 0.6 s).
+The loop (``solve_at``) computes each candidate pair's slot from the positions and
+velocities, as ``_solver.pair_contacts`` does, and makes the updates of ``_solver._pass``
+in the arrays' precision (to round-off), over the slots that can change anything; the
+derivative loops (``_tangents``, ``_adjoint``) replay it with a log (``replay_at``).
+``make_handler`` compiles the handler for one precision, or loads it from numba's cache
+next to this file (cold: about 30 s on the 2-core development machine; cached: 0.6 s).
 """
 
 import numpy as np
 from numba import carray, cfunc, njit, prange, types
 from numba.core.extending import intrinsic
 
-__all__ = ["solve", "solve_at", "replay", "impulse", "max_slope", "operands", "floats_at", "results_at", "state_at",
-           "frame_buffers", "make_handler", "threads_safe", "start_threads", "N_ARGS", "N_RETS", "N_CONSTS"]
+__all__ = ["solve_at", "replay_at", "impulse", "max_slope", "at_operands", "at_floats", "results_at",
+           "frame_buffers", "make_handler", "threads_safe", "start_threads", "N_ARGS_AT", "N_RETS_AT",
+           "N_CONSTS"]
 
-N_ARGS, N_RETS, N_CONSTS = 36, 11, 9
-"""The sweeps' operands and results over the slots (``solve``), in the order of
-``_native._ffi_operands`` (the derivative loops' calls begin with them), and the constants
-(0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
-N_ARGS_AT, N_RETS_AT = 31, 23
+N_ARGS_AT, N_RETS_AT, N_CONSTS = 31, 13, 9
 """The step's call, from the pairs' positions (``solve_at``; ``_native._at_operands``): its
-operands and results."""
+operands and results (the derivative loops' calls begin with its operands), and the
+constants (0, dt/2, dt, relax, tol, inf, 1/dt, 1/2, 1), in the arrays' dtype."""
 
 
 @intrinsic
@@ -104,71 +102,49 @@ def rouse(i, bound, k, asleep, slept_at, restless, order, n_live, start, slot_of
     return least
 
 @njit(cache=True, error_model="numpy")
-def solve(vel, omg, vs, shift, pn, pt, wpn, wpt, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
-          tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
-          inv_m, inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept, record):
-    """One member.  ``vel``, ``omg`` hold the free velocities and spins (before the warm
-    start), ``pn``, ``pt``, ``wpn``, ``wpt`` the warm-start impulses; all are updated in
-    place: the warm start is applied to the velocities first (``_solver.apply_impulses``),
-    then the sweeps run.  ``vs`` (zeros) receives the split velocity, ``shift`` (zeros)
-    the impacts' position change at their time of impact (``_solver.impact_shift``).
-    With ``record`` every contact update is logged for the reverse sweeps (``_adjoint``),
-    which get the listing and the log returned.
-    ``consts`` (``N_CONSTS``) are in the arrays' dtype, so that every
-    operation stays in that precision, in the order of ``_solver._pass``, except that the
-    pairs' and the correction's divisions by W_n, W_t and dt are multiplications by
-    reciprocals computed once per step (a division is the longest step of a contact
-    update's dependency chain: 1.35 -> 1.08 ms for 20 sweeps in the arch phase; the
-    results move by round-off, within the tests' 1e-5)."""
-    fv, iv, fo, io, v_end, n_end, wj, wi, touched = _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn,
-                                                             tt, impact, tau, un0, w_near, inv_m, inv_i, pn, pt,
-                                                             consts[1], consts[0])
+def solve_at(vel, omg, vs, shift, pn, pt, wpn, wpt, pn0, pt0, partner, x, x_lo, v, radius, eps, beta0, w_valid,
+             w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts,
+             geo, sweeps, friction, out_res, out_k, out_swept, out_impact, out_overlap, record=False):
+    """One member.  Each listed pair's slot is computed here, once, as
+    ``_solver.pair_contacts`` computes it for its lower end (``_listing_at``).  ``vel``,
+    ``omg`` hold the free velocities and spins (before the warm start), ``wpn``, ``wpt``
+    the walls' warm start; all are updated in place: the warm start is applied to the
+    velocities first (``_solver.apply_impulses``), then the sweeps run.  ``pn0``, ``pt0``:
+    the cache's impulses (the warm start of the slots of the velocity solve); ``pn``,
+    ``pt`` (zeros) receive the step's, ``vs`` (zeros) the split velocity, ``shift``
+    (zeros) the impacts' position change at their time of impact
+    (``_solver.impact_shift``); ``out_impact`` (C, N) whether a slot is an impact,
+    ``out_overlap`` the largest overlap of a candidate (m, >= 0).  With ``record`` every
+    contact update is logged for the derivative loops, which get the listing and the log
+    returned.  ``consts`` (``N_CONSTS``) are in the arrays' dtype, so that every operation
+    stays in that precision, in the order of ``_solver._pass``, except that the pairs' and
+    the correction's divisions by W_n, W_t and dt are multiplications by reciprocals
+    computed once per step (a division is the longest step of a contact update's
+    dependency chain: 1.35 -> 1.08 ms for 20 sweeps in the arch phase; the results move by
+    round-off, within the tests' 1e-5)."""
+    fv, iv, fo, io, v_end, n_end, wj, wi, touched = _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m,
+                                                                inv_i, eps, beta0, w_near, consts, geo, friction,
+                                                                out_impact, out_overlap)
     return _solve_listed(vel, omg, vs, shift, pn, pt, wpn, wpt, fv, iv, fo, io, v_end, n_end, wj, wi, touched,
                          w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m,
                          inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept, record)
 
 
 @njit(cache=True, error_model="numpy")
-def solve_at(vel, omg, vs, shift, pn, pt, wpn, wpt, pn0, pt0, partner, x, x_lo, v, radius, eps, beta0, w_valid,
-             w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts,
-             geo, sweeps, friction, out_res, out_k, out_swept, out_impact, out_overlap, g):
-    """``solve`` from the pairs' positions and velocities instead of their slots: each
-    listed pair's geometry is computed here, once, as ``_solver.pair_contacts`` computes it
-    for its lower end (``_listing_at``), and the sweeps go on as in ``solve``.  ``pn0``,
-    ``pt0``: the cache's impulses (the warm start of the slots of the velocity solve);
-    ``pn``, ``pt`` (zeros) receive the step's; ``out_impact`` (C, N) whether a slot is an
-    impact, ``out_overlap`` the largest overlap of a candidate (m, >= 0); ``g``: where to
-    write the slots in ``pair_contacts``' layout (``_listing_at``), or None."""
-    fv, iv, fo, io, v_end, n_end, wj, wi, touched = _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m,
-                                                                inv_i, eps, beta0, w_near, consts, geo, friction,
-                                                                out_impact, out_overlap, g)
-    return _solve_listed(vel, omg, vs, shift, pn, pt, wpn, wpt, fv, iv, fo, io, v_end, n_end, wj, wi, touched,
-                         w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m,
-                         inv_i, mu, mu_w, consts, sweeps, friction, out_res, out_k, out_swept, False)
-
-
-@njit(cache=True, error_model="numpy")
 def _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, beta0, w_near, consts, geo, friction,
-                out_impact, out_overlap, g):
-    """``_listing`` from the positions ``x`` (+ ``x_lo``), start velocities ``v`` and spins
-    ``omg``: each candidate pair's slot as ``_solver._pair_geometry`` makes it at the
-    pair's lower end (time of impact, normal at impact, targets; ``geo``: v_rest and
-    1 + 1/q, in the arrays' dtype), in the same operations and precision (the results
-    agree with XLA's to an ulp or two).  With ``g`` (n, gap, W_n, W_t, target_n,
-    target_t, tau, u_n0, valid, near: flat arrays, (C, N) but n (C, N, 2)) the slots are
-    written there too, at both ends (every other slot zero), for the derivative loops,
-    which replay ``solve`` from them."""
+                out_impact, out_overlap):
+    """The listing: the rows of the pairs that can take an impulse (those of the velocity
+    solve, list 0, with their warm start; the others: the correction's alone, list 1), by
+    colour, and the listed walls, from the positions ``x`` (+ ``x_lo``), start velocities
+    ``v`` and spins ``omg``: each candidate pair's slot as ``_solver._pair_geometry`` makes
+    it at the pair's lower end (time of impact, normal at impact, targets; ``geo``: v_rest
+    and 1 + 1/q, in the arrays' dtype), in the same operations and precision (the results
+    agree with XLA's to an ulp or two)."""
     zero, half_dt, dt, half, one = consts[0], consts[1], consts[2], consts[7], consts[8]
     two = one + one
     four = two + two
     v_rest, w_t = geo[0], geo[1]
     n_col, n_p = partner.shape
-    if g is not None:        # numba compiles the call without ``g`` apart: no test per pair
-        g_n, g_gap, g_imn, g_imt, g_tn, g_tt, g_tau, g_un0, g_valid, g_near = g
-        for a in (g_n, g_gap, g_imn, g_imt, g_tn, g_tt, g_tau, g_un0):
-            a[:] = zero
-        g_valid[:] = 0
-        g_near[:] = 0
     out_impact[:, :] = 0
     worst = zero
     fv = np.empty((n_col * n_p, NV), x.dtype)
@@ -244,11 +220,6 @@ def _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, b
                 r = fo[mn]
                 r[0], r[1], r[2], r[3], r[4], r[5] = nx, ny, gap, un, 1 / imn, zero
                 mn += 1
-            if g is not None:
-                for e, sgn in ((c * n_p + i, one), (c * n_p + p, -one)):
-                    g_n[2 * e], g_n[2 * e + 1] = sgn * nx, sgn * ny
-                    g_gap[e], g_imn[e], g_imt[e], g_tn[e], g_tt[e], g_tau[e], g_un0[e] = gap, imn, imt, tn, tt, tau, un
-                    g_valid[e], g_near[e] = 1 if valid else 0, 1
         v_end[c + 1] = mv
         n_end[c + 1] = mn
     out_overlap[0] = worst
@@ -278,7 +249,7 @@ def _list_walls(w_near, touched):
 def _solve_listed(vel, omg, vs, shift, pn, pt, wpn, wpt, fv, iv, fo, io, v_end, n_end, wj, wi, touched, w_valid, w_n,
                   w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m, inv_i, mu, mu_w,
                   consts, sweeps, friction, out_res, out_k, out_swept, record):
-    """``solve`` (and ``solve_at``) from the listing on: the warm start, the sweeps, the end."""
+    """``solve_at`` from the listing on: the warm start, the sweeps, the end."""
     zero, half_dt = consts[0], consts[1]
     _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, friction, zero)
     asleep, n_live, start, order, slot_of, swept = _live(vel, omg, fv, iv, fo, io, v_end, n_end, touched, friction,
@@ -296,35 +267,54 @@ def _solve_listed(vel, omg, vs, shift, pn, pt, wpn, wpt, fv, iv, fo, io, v_end, 
 
 
 @njit(cache=True, error_model="numpy")
-def replay(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
-           tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
-           inv_m, inv_i, mu, mu_w, consts, sweeps, friction):
-    """``solve`` on copies of the start state, with its log: what the derivative loops
-    (``_adjoint``, ``_tangents``) walk.  Returns ``solve``'s listing and log, and the
-    walls' impulses the sweeps leave (a listed pair's are in its row)."""
-    pn, pt, wpn, wpt = pn0.copy(), pt0.copy(), wpn0.copy(), wpt0.copy()
+def replay_at(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, beta0, w_valid, w_near, w_n, w_gap,
+              w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, geo, sweeps,
+              friction):
+    """``solve_at`` on copies of the start state, with its log: what the derivative loops
+    (``_adjoint``, ``_tangents``) walk.  Returns the listing and the log, the walls'
+    impulses the sweeps leave (a listed pair's are in its row) and the pairs' impact
+    flags (C, N)."""
+    pn, pt = np.zeros_like(pn0), np.zeros_like(pn0)
+    wpn, wpt = wpn0.copy(), wpt0.copy()
     res, k, swept = np.empty(1, vel0.dtype), np.empty(1, np.int32), np.empty(1, np.int32)
-    out = solve(vel0.copy(), omg0.copy(), np.zeros_like(vel0), np.zeros_like(vel0), pn, pt, wpn, wpt, partner, valid,
-                near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn,
-                w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, sweeps, friction, res,
-                k, swept, True)
-    return out + (wpn, wpt)
+    impact, overlap = np.empty(partner.shape, np.uint8), np.empty(1, vel0.dtype)
+    out = solve_at(vel0.copy(), omg0.copy(), np.zeros_like(vel0), np.zeros_like(vel0), pn, pt, wpn, wpt, pn0, pt0,
+                   partner, x, x_lo, v, radius, eps, beta0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn,
+                   w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, geo, sweeps, friction, res, k, swept,
+                   impact, overlap, True)
+    return out + (wpn, wpt, impact)
 
 
 @njit(cache=True)
-def floats_at(ptrs, k0, b, like, n_p, n_col, n_wall):
-    """Member b of buffers k0 .. k0 + 26, shaped as the call's floating operands (``floats``
-    of ``_native.kernel_operands``: mu and mu_wall as arrays of one)."""
+def at_operands(args, b, like, n_p, n_col, n_wall):
+    """Member b of a derivative call's first ``N_ARGS_AT`` operands (those of the step's
+    call), shaped as ``replay_at`` takes them."""
     cn, cw = n_col * n_p, n_wall * n_p
-    pc, pw = (n_col, n_p), (n_wall, n_p)
+    pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
+    f = lambda k, size: member(args, k, b, size, like)
+    ints = member(args, 29, b, 2, I32)
+    u = [member(args, k, b, cw, U8).reshape(pw) for k in (17, 18, 25)]
+    w = [f(k, cw).reshape(pw) for k in (20, 21, 22, 23, 24, 26, 27)]
+    return (f(0, 2 * n_p).reshape(pv), f(1, n_p), f(2, cn).reshape(pc), f(3, cn).reshape(pc), f(4, cw).reshape(pw),
+            f(5, cw).reshape(pw), member(args, 6, b, cn, I32).reshape(pc), f(7, 2 * n_p).reshape(pv),
+            f(8, 2 * n_p).reshape(pv), f(9, 2 * n_p).reshape(pv), f(10, n_p), f(13, 1)[0], f(14, 1)[0],
+            u[0], u[1], f(19, 2 * cw).reshape((n_wall, n_p, 2)), w[0], w[1], w[2], w[3], w[4], u[2], w[5], w[6],
+            f(11, n_p), f(12, n_p), f(15, 1)[0], f(16, 1)[0], f(28, N_CONSTS), f(30, 2), ints[0], ints[1] != 0)
+
+
+@njit(cache=True)
+def at_floats(ptrs, k0, b, like, n_p, n_col, n_wall):
+    """Member b of buffers k0 .. k0 + 23, shaped as ``_native.AT_FLOATS`` (eps, beta0, mu and
+    mu_wall as arrays of one): the derivative calls' tangents and cotangents."""
+    cn, cw = n_col * n_p, n_wall * n_p
+    pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
     f = lambda k, size: member(ptrs, k0 + k, b, size, like)
-    return (f(0, 2 * n_p).reshape((n_p, 2)), f(1, n_p), f(2, cn).reshape(pc), f(3, cn).reshape(pc),
-            f(4, cw).reshape(pw), f(5, cw).reshape(pw), f(6, 2 * cn).reshape((n_col, n_p, 2)), f(7, cn).reshape(pc),
-            f(8, n_p), f(9, cn).reshape(pc), f(10, cn).reshape(pc), f(11, cn).reshape(pc), f(12, cn).reshape(pc),
-            f(13, cn).reshape(pc), f(14, cn).reshape(pc), f(15, 2 * cw).reshape((n_wall, n_p, 2)),
-            f(16, cw).reshape(pw), f(17, cw).reshape(pw), f(18, cw).reshape(pw), f(19, cw).reshape(pw),
-            f(20, cw).reshape(pw), f(21, cw).reshape(pw), f(22, cw).reshape(pw), f(23, n_p), f(24, n_p), f(25, 1),
-            f(26, 1))
+    return (f(0, 2 * n_p).reshape(pv), f(1, n_p), f(2, cn).reshape(pc), f(3, cn).reshape(pc), f(4, cw).reshape(pw),
+            f(5, cw).reshape(pw), f(6, 2 * n_p).reshape(pv), f(7, 2 * n_p).reshape(pv), f(8, 2 * n_p).reshape(pv),
+            f(9, n_p), f(10, n_p), f(11, n_p), f(12, 1), f(13, 1), f(14, 1), f(15, 1),
+            f(16, 2 * cw).reshape((n_wall, n_p, 2)), f(17, cw).reshape(pw), f(18, cw).reshape(pw),
+            f(19, cw).reshape(pw), f(20, cw).reshape(pw), f(21, cw).reshape(pw), f(22, cw).reshape(pw),
+            f(23, cw).reshape(pw))
 
 
 @njit(cache=True)
@@ -338,77 +328,9 @@ def results_at(ptrs, k0, b, like, n_p, n_col, n_wall):
             f(6, cw).reshape((n_wall, n_p)), f(7, 2 * n_p).reshape((n_p, 2)))
 
 
-@njit(cache=True)
-def state_at(ptrs, b, like, n_p, n_col, n_wall):
-    """Member b of the call's first six operands, the start state (vel, omega, pn, pt,
-    wall_pn, wall_pt)."""
-    cn, cw = n_col * n_p, n_wall * n_p
-    return (member(ptrs, 0, b, 2 * n_p, like).reshape((n_p, 2)), member(ptrs, 1, b, n_p, like),
-            member(ptrs, 2, b, cn, like).reshape((n_col, n_p)), member(ptrs, 3, b, cn, like).reshape((n_col, n_p)),
-            member(ptrs, 4, b, cw, like).reshape((n_wall, n_p)), member(ptrs, 5, b, cw, like).reshape((n_wall, n_p)))
-
-
-@njit(cache=True, error_model="numpy")
-def _listing(partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau, un0, w_near, inv_m, inv_i,
-             pn, pt, half_dt, zero):
-    """``solve``'s listing from the slots' geometry: the listed pairs' rows (those of the
-    velocity solve, ``fv``, ``iv``; the overlap correction's alone, ``fo``, ``io``), the walls."""
-    n_col, n_p = partner.shape
-    # the listed slots, colour by colour: pairs once (at their lower end), those of the
-    # velocity solve (``valid``) apart from those of the overlap correction alone (a
-    # colour is a matching, so the order within it does not matter); walls per particle
-    lv = np.empty(n_col * n_p, np.int32)
-    ln = np.empty(n_col * n_p, np.int32)
-    v_end = np.zeros(n_col + 1, np.int32)
-    n_end = np.zeros(n_col + 1, np.int32)
-    mv = mn = 0
-    for c in range(n_col):
-        for i in range(n_p):
-            if near[c, i] != 0 and i < partner[c, i]:
-                if valid[c, i] != 0:
-                    lv[mv] = i
-                    mv += 1
-                else:
-                    ln[mn] = i
-                    mn += 1
-        v_end[c + 1] = mv
-        n_end[c + 1] = mn
-    touched = np.zeros(n_p, np.uint8)          # particles with a listed slot (``swept``)
-    wj, wi = _list_walls(w_near, touched)
-
-    # each listed pair's data in one row (the sweeps read them in order, not scattered
-    # over (colours, particles) arrays): the velocity solve's and the correction's alone
-    fv = np.empty((mv, NV), gap.dtype)
-    iv = np.empty((mv, 2), np.int32)
-    for c in range(n_col):
-        for s in range(v_end[c], v_end[c + 1]):
-            i = lv[s]
-            p = partner[c, i]
-            iv[s, 0], iv[s, 1] = i, p
-            touched[i] = touched[p] = 1
-            r = fv[s]
-            r[NX], r[NY], r[IMN], r[IMT] = n[c, i, 0], n[c, i, 1], inv_mn[c, i], inv_mt[c, i]
-            r[TN], r[TT], r[GAP], r[UN0] = tn[c, i], tt[c, i], gap[c, i], un0[c, i]
-            r[TOI] = (half_dt - tau[c, i]) if impact[c, i] != 0 else zero
-            r[RI], r[RP], r[MI], r[MP] = radius[i], radius[p], inv_m[i], inv_m[p]
-            r[II], r[IP], r[PN], r[PT], r[Q] = inv_i[i], inv_i[p], pn[c, i], pt[c, i], zero
-            r[MN], r[MT] = 1 / inv_mn[c, i], 1 / inv_mt[c, i]
-    fo = np.empty((mn, 6), gap.dtype)
-    io = np.empty((mn, 2), np.int32)
-    for c in range(n_col):
-        for s in range(n_end[c], n_end[c + 1]):
-            i = ln[s]
-            p = partner[c, i]
-            io[s, 0], io[s, 1] = i, p
-            touched[i] = touched[p] = 1
-            r = fo[s]
-            r[0], r[1], r[2], r[3], r[4], r[5] = n[c, i, 0], n[c, i, 1], gap[c, i], un0[c, i], 1 / inv_mn[c, i], zero
-    return fv, iv, fo, io, v_end, n_end, wj, wi, touched
-
-
 @njit(cache=True, error_model="numpy")
 def _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, friction, zero):
-    """``solve``'s warm start: the listed contacts' impulses of the last step, on the free velocities."""
+    """``solve_at``'s warm start: the listed contacts' impulses of the last step, on the free velocities."""
     mv, mw = fv.shape[0], wj.shape[0]
     for s in range(mw):
         j, i = wj[s], wi[s]
@@ -433,7 +355,7 @@ def _warm_start(vel, omg, fv, iv, wj, wi, wpn, wpt, w_n, inv_m, inv_i, radius, f
 
 @njit(cache=True, error_model="numpy")
 def _live(vel, omg, fv, iv, fo, io, v_end, n_end, touched, friction, half_dt, zero):
-    """``solve``'s live lists: the slots whose update can change something, at the start velocities."""
+    """``solve_at``'s live lists: the slots whose update can change something, at the start velocities."""
     n_col, n_p = v_end.shape[0] - 1, vel.shape[0]
     mv, mn = fv.shape[0], fo.shape[0]
     # A slot whose two particles still have their start velocities and no split velocity
@@ -492,7 +414,7 @@ def _live(vel, omg, fv, iv, fo, io, v_end, n_end, touched, friction, half_dt, ze
 def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep, n_live, start, order,
             slot_of, w_valid, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m, inv_i,
             mu, mu_w, consts, sweeps, friction, record):
-    """``solve``'s sweeps (and with ``record`` their log): (residual, sweeps done, log, log_at)."""
+    """``solve_at``'s sweeps (and with ``record`` their log): (residual, sweeps done, log, log_at)."""
     zero, half_dt, relax, tol, inf, inv_dt = consts[0], consts[1], consts[3], consts[4], consts[5], consts[6]
     n_col = v_end.shape[0] - 1
     n_p = vel.shape[0]
@@ -750,7 +672,7 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
 
 @njit(cache=True, error_model="numpy")
 def _finish(pn, pt, shift, fv, iv, v_end, wj, wi, wpn, wpt, w_n, w_impact, w_tau, inv_m, friction, half_dt, zero):
-    """``solve``'s end: the pairs' impulses into both of their slots, and the impacts' shift."""
+    """``solve_at``'s end: the pairs' impulses into both of their slots, and the impacts' shift."""
     n_col = v_end.shape[0] - 1
     mv, mw = fv.shape[0], wj.shape[0]
     for c in range(n_col):
@@ -790,32 +712,13 @@ def sizes(args):
 
 
 @njit(cache=True)
-def operands(args, b, like, n_p, n_col, n_wall):
-    """Member b's operands 6..35 of the call (the slots, radii, inverse masses, mu,
-    constants), shaped as ``solve`` takes them."""
-    cn, cw = n_col * n_p, n_wall * n_p
-    pc, pw, pc3, pw3 = (n_col, n_p), (n_wall, n_p), (n_col, n_p, 2), (n_wall, n_p, 2)
-    f = [member(args, k, b, cn, like).reshape(pc) for k in (10, 12, 13, 14, 15, 17, 18)]
-    fw = [member(args, k, b, cw, like).reshape(pw) for k in (22, 23, 24, 25, 26, 28, 29)]
-    u = [member(args, k, b, cn, U8).reshape(pc) for k in (7, 8, 16)]
-    uw = [member(args, k, b, cw, U8).reshape(pw) for k in (19, 20, 27)]
-    ints = member(args, 35, b, 2, I32)
-    return (member(args, 6, b, cn, I32).reshape(pc), u[0], u[1], member(args, 9, b, 2 * cn, like).reshape(pc3),
-            f[0], member(args, 11, b, n_p, like), f[1], f[2], f[3], f[4], u[2], f[5], f[6],
-            uw[0], uw[1], member(args, 21, b, 2 * cw, like).reshape(pw3), fw[0], fw[1], fw[2], fw[3], fw[4],
-            uw[2], fw[5], fw[6],
-            member(args, 30, b, n_p, like), member(args, 31, b, n_p, like), member(args, 32, b, 1, like)[0],
-            member(args, 33, b, 1, like)[0], member(args, 34, b, N_CONSTS, like), ints[0], ints[1] != 0)
-
-
-@njit(cache=True)
 def _listed_at(args, rets, like, b, n_p, n_col, n_wall):
     """Member b of a batch of ``solve_at`` calls (operands in ``_native._at_operands``'
     order), listed: ``_solve_listed``'s operands."""
     cn, cw = n_col * n_p, n_wall * n_p
     pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
     f = lambda k, size: member(args, k, b, size, like)
-    ints = member(args, 29, b, 3, I32)
+    ints = member(args, 29, b, 2, I32)
     vel, omg = member(rets, 0, b, 2 * n_p, like).reshape(pv), member(rets, 1, b, n_p, like)
     vs, shift = member(rets, 2, b, 2 * n_p, like).reshape(pv), member(rets, 10, b, 2 * n_p, like).reshape(pv)
     pn, pt = member(rets, 3, b, cn, like).reshape(pc), member(rets, 4, b, cn, like).reshape(pc)
@@ -835,14 +738,7 @@ def _listed_at(args, rets, like, b, n_p, n_col, n_wall):
            f(7, 2 * n_p).reshape(pv), f(8, 2 * n_p).reshape(pv), f(9, 2 * n_p).reshape(pv), omg, radius, inv_m,
            inv_i, f(13, 1)[0], f(14, 1)[0], u[1], consts, f(30, 2), friction, member(rets, 11, b, cn, U8).reshape(pc),
            member(rets, 12, b, 1, like))
-    if ints[2] == 0:
-        listing = _listing_at(*ops, None)
-    else:
-        listing = _listing_at(*ops, (member(rets, 13, b, 2 * cn, like), member(rets, 14, b, cn, like),
-                                     member(rets, 15, b, cn, like), member(rets, 16, b, cn, like),
-                                     member(rets, 17, b, cn, like), member(rets, 18, b, cn, like),
-                                     member(rets, 19, b, cn, like), member(rets, 20, b, cn, like),
-                                     member(rets, 21, b, cn, U8), member(rets, 22, b, cn, U8)))
+    listing = _listing_at(*ops)
     return ((vel, omg, vs, shift, pn, pt, wpn, wpt), listing,
             (u[0], f(19, 2 * cw).reshape((n_wall, n_p, 2)), w[0], w[1], w[2], w[3], w[4], u[2], w[5], w[6]),
             (radius, inv_m, inv_i, f(15, 1)[0], f(16, 1)[0], consts, ints[0], friction, member(rets, 7, b, 1, like),

@@ -1,4 +1,4 @@
-"""The tangent sweeps: the Jacobian-vector product of ``_loop.solve`` (numba), and the
+"""The tangent sweeps: the Jacobian-vector product of ``_loop.solve_at`` (numba), and the
 XLA FFI handler that calls it (``_native`` lowers the sweeps' tangent map to it, so that
 forward mode -- ``jax.jvp``, ``jax.jacfwd``, ``jaxgran.sensitivity(mode="forward")`` --
 runs through the compiled loop instead of the JVP of the vectorised passes).
@@ -7,24 +7,129 @@ runs through the compiled loop instead of the JVP of the vectorised passes).
 walks the log forwards, carrying each update's tangent: the same piecewise-linear maps as
 ``_solver._pass``, with JAX's convention at a tie of ``max``/``min`` (half to each side),
 so that it equals forward mode through the vectorised passes to round-off, and its
-transpose is ``_adjoint.adjoint`` (the tests compare both).  Cost: a replayed solve and
-one walk of the log, with no tape kept between steps.  The residual is a diagnostic: its
-tangent is taken as zero.
+transpose is ``_adjoint.adjoint`` (the tests compare both).  The listed slots' own
+tangents come from those of the positions, velocities and parameters in closed form
+(``slots_dot``, that of ``_solver.pair_slots_jvp``), only for the slots the sweeps read.
+Cost: a replayed solve and one walk of the log, with no tape kept between steps.  The
+residual is a diagnostic: its tangent is taken as zero.
 """
 
 import numpy as np
 from numba import carray, cfunc, njit, prange
 
-from ._loop import (F32, F64, GAP, I64, IMN, MI, MN, MP, MT, N_ARGS, NX, NY, PN, PT, RI, RP, II, IP, SIGNATURE, TN,
-                    TOI, TT, UN0, floats_at, frame_buffers, impulse, max_slope, operands, pointer, replay, results_at,
-                    sizes, start_threads, state_at)
+from ._loop import (F32, F64, GAP, I64, IMN, MI, MN, MP, MT, N_ARGS_AT, NX, NY, PN, PT, RI, RP, II, IP,
+                    SIGNATURE, TN, TOI, TT, UN0, at_floats, at_operands, frame_buffers, impulse, max_slope, pointer,
+                    replay_at, results_at, sizes, start_threads)
+from ._native import AT_FLOATS
 
-__all__ = ["tangent", "make_handler", "N_JVP_ARGS", "N_JVP_RETS"]
+__all__ = ["tangent", "slot_rows", "slots_dot", "pair_parts", "make_handler", "N_JVP_ARGS", "N_JVP_RETS"]
 
-N_JVP_ARGS, N_JVP_RETS = N_ARGS + 27, 8
-"""Operands: the forward call's, then the tangents of its floating operands in their order
-(``floats`` of ``_native.kernel_operands``).  Results: the tangents of its results vel, omega,
-v_split, pn, pt, wall_pn, wall_pt, shift."""
+N_JVP_ARGS, N_JVP_RETS = N_ARGS_AT + len(AT_FLOATS), 8
+"""Operands: the step's call's (``_native._at_operands``), then the tangents of its floating
+operands ``AT_FLOATS``.  Results: the tangents of its results vel, omega, v_split, pn, pt,
+wall_pn, wall_pt, shift."""
+
+
+# columns of a slot's derivatives (``slots_dot``, ``_adjoint.slots_back``): normal, W_n, W_t,
+# targets, time of impact, gap, normal velocity
+DNX, DNY, DIMN, DIMT, DTN, DTT, DTAU, DGAP, DUN = range(9)
+
+
+@njit(cache=True)
+def slot_rows(fv, iv, fo, io, v_end, impact):
+    """The listed slots, rows of the velocity solve (``fv``) then of the correction alone
+    (``fo``): their pairs (i < p), (n_x, n_y, gap, u_n0) and impact flags."""
+    mv, mo = fv.shape[0], fo.shape[0]
+    ends = np.empty((mv + mo, 2), np.int32)
+    geo = np.empty((mv + mo, 4), fv.dtype)
+    hit = np.zeros(mv + mo, np.uint8)
+    for c in range(v_end.shape[0] - 1):
+        for s in range(v_end[c], v_end[c + 1]):
+            ends[s, 0], ends[s, 1] = iv[s, 0], iv[s, 1]
+            geo[s, 0], geo[s, 1], geo[s, 2], geo[s, 3] = fv[s, NX], fv[s, NY], fv[s, GAP], fv[s, UN0]
+            hit[s] = impact[c, iv[s, 0]]
+    for s in range(mo):
+        ends[mv + s, 0], ends[mv + s, 1] = io[s, 0], io[s, 1]
+        geo[mv + s, 0], geo[mv + s, 1], geo[mv + s, 2], geo[mv + s, 3] = fo[s, 0], fo[s, 1], fo[s, 2], fo[s, 3]
+    return ends, geo, hit
+
+
+@njit(inline="always")
+def pair_parts(x, x_lo, v, omg, radius, i, p, nx, ny, gap, impact, zero, half, one):
+    """What the derivatives of pair (i, p)'s slot (i < p, at i's end; ``nx``, ``ny`` its
+    normal) take, in closed form (``_solver.pair_slots_jvp``): d = x_i - x_p, v_ab, d / |d|,
+    the time of impact tau and its derivatives (tau = c / q, the root of a tau^2 + b tau + c
+    = 0 as ``_loop._listing_at`` finds it: d tau = k_a d.dd + k_b (v_ab.dd + d.dv_ab) + k_d
+    v_ab.dv_ab, and k_a / 2 per dc), 1 / |d + v_ab tau|, the slip u_t, and d max(gap, 0) /
+    d gap (JAX's half at a tie).  Only an impact into an open gap has a time of impact."""
+    two = one + one
+    ra, rb = radius[i], radius[p]
+    dx = (x[i, 0] - x[p, 0]) + (x_lo[i, 0] - x_lo[p, 0])
+    dy = (x[i, 1] - x[p, 1]) + (x_lo[i, 1] - x_lo[p, 1])
+    vx, vy = v[i, 0] - v[p, 0], v[i, 1] - v[p, 1]
+    d2 = dx * dx + dy * dy
+    reach = ra + rb
+    tau = k_a = k_b = k_d = zero
+    if impact and gap > zero:
+        inv_d = one / np.sqrt(d2)
+        ux, uy = dx * inv_d, dy * inv_d
+        c0, b0, a0 = d2 - reach * reach, two * (dx * vx + dy * vy), vx * vx + vy * vy
+        disc = b0 * b0 - two * two * a0 * c0
+        sq = np.sqrt(disc) if disc > zero else zero
+        s = half / sq if disc > zero else zero
+        q_root = half * (sq - b0)
+        tau = c0 / q_root
+        w = one / q_root
+        k_a, k_b, k_d = w * (two + two * two * tau * s * a0), w * tau * (one - two * s * b0), two * two * w * tau * s * c0
+        cx, cy = dx + vx * tau, dy + vy * tau
+        dc2 = cx * cx + cy * cy
+        inv = one / np.sqrt(dc2) if dc2 > zero else zero
+    elif d2 > zero:                 # the normal is d / |d|
+        ux, uy = nx, ny
+        inv = one / np.sqrt(d2)
+    else:
+        ux = uy = inv = zero
+    ut = (vx * -ny + vy * nx) - (ra * omg[i] + rb * omg[p])
+    ramp = one if gap > zero else (half if gap == zero else zero)
+    return dx, dy, vx, vy, ux, uy, reach, tau, k_a, k_b, k_d, inv, ut, ramp
+
+
+@njit(cache=True, error_model="numpy")
+def slots_dot(ends, geo, hit, need, x, x_lo, v, omg, radius, eps, beta0, w_t, consts, d_x, d_lo, d_v, d_omg, d_r,
+              d_im, d_eps, d_beta0):
+    """The derivatives (``DNX`` ...) of the listed slots (``slot_rows``) that ``need`` them
+    (the others' stay zero) from the tangents of the positions (and their low-order part),
+    start velocities, spins, radii, 1/m, eps and beta0: the closed form of
+    ``_solver.pair_slots_jvp``, per slot."""
+    zero, dt, half, one = consts[0], consts[2], consts[7], consts[8]
+    out = np.zeros((ends.shape[0], 9), geo.dtype)
+    for s in range(ends.shape[0]):
+        if need[s] == 0:
+            continue
+        i, p = ends[s, 0], ends[s, 1]
+        nx, ny, gap, un0, imp = geo[s, 0], geo[s, 1], geo[s, 2], geo[s, 3], hit[s] != 0
+        dx, dy, vx, vy, ux, uy, reach, tau, k_a, k_b, k_d, inv, ut, ramp = pair_parts(
+            x, x_lo, v, omg, radius, i, p, nx, ny, gap, imp, zero, half, one)
+        ddx = (d_x[i, 0] - d_x[p, 0]) + (d_lo[i, 0] - d_lo[p, 0])
+        ddy = (d_x[i, 1] - d_x[p, 1]) + (d_lo[i, 1] - d_lo[p, 1])
+        dvx, dvy = d_v[i, 0] - d_v[p, 0], d_v[i, 1] - d_v[p, 1]
+        dreach = d_r[i] + d_r[p]
+        dgap = ux * ddx + uy * ddy - dreach
+        dtau = ((k_a * dx + k_b * vx) * ddx + (k_a * dy + k_b * vy) * ddy + (k_b * dx + k_d * vx) * dvx
+                + (k_b * dy + k_d * vy) * dvy - k_a * reach * dreach)
+        # the normal at the time of impact, n = dc / |dc| with dc = d + v_ab tau
+        dcx, dcy = ddx + dvx * tau + vx * dtau, ddy + dvy * tau + vy * dtau
+        nd = nx * dcx + ny * dcy
+        dnx, dny = inv * (dcx - nx * nd), inv * (dcy - ny * nd)
+        dun = dvx * nx + dvy * ny + vx * dnx + vy * dny
+        dut = ((dvx * -ny + dvy * nx) + (vx * -dny + vy * dnx) - (radius[i] * d_omg[i] + radius[p] * d_omg[p])
+               - (d_r[i] * omg[i] + d_r[p] * omg[p]))
+        dimn = d_im[i] + d_im[p]
+        r = out[s]
+        r[DNX], r[DNY], r[DIMN], r[DIMT], r[DTAU], r[DGAP], r[DUN] = dnx, dny, dimn, w_t * dimn, dtau, dgap, dun
+        r[DTN] = -(d_eps[0] * un0 + eps * dun) if imp else -ramp * dgap / dt
+        r[DTT] = -(d_beta0[0] * ut + beta0 * dut)
+    return out
 
 
 @njit(inline="always")
@@ -50,28 +155,35 @@ def _split_dot(d_g, big_g, relax, inv_dt, zero, half, one):
 
 
 @njit(cache=True, error_model="numpy")
-def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact,
-            tau, un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0,
-            inv_m, inv_i, mu, mu_w, consts, sweeps, friction,
-            d_vel, d_omg, d_pn, d_pt, d_wpn, d_wpt, d_n, d_gap, d_r, d_imn, d_imt, d_tn, d_tt, d_tau, d_un0,
-            d_wn, d_wgap, d_wimn, d_wimt, d_wtn, d_wtt, d_wtau, d_wun0, d_im, d_ii, d_mu, d_muw,
+def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, beta0, w_valid, w_near, w_n, w_gap,
+            w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, geo, sweeps,
+            friction, d_vel, d_omg, d_pn, d_pt, d_wpn, d_wpt, d_x, d_lo, d_v, d_r, d_im, d_ii, d_eps, d_beta0, d_mu,
+            d_muw, d_wn, d_wgap, d_wimn, d_wimt, d_wtn, d_wtt, d_wtau, d_wun0,
             t_vel, t_omg, t_vs, t_pn, t_pt, t_wpn, t_wpt, t_shift):
-    """One member: from the tangents ``d_*`` of ``solve``'s floating operands (in its
-    order; those of mu and mu_wall arrays of one), the tangents ``t_*`` of its results
-    (velocities, spins, split velocities, pair and wall impulses, the impacts' shift)."""
+    """One member: from the tangents ``d_*`` of ``_loop.solve_at``'s floating operands (in
+    the order of ``_native.AT_FLOATS``; those of eps, beta0, mu and mu_wall arrays of one),
+    the tangents ``t_*`` of its results (velocities, spins, split velocities, pair and wall
+    impulses, the impacts' shift).  The listed slots' own come in closed form
+    (``slots_dot``); a warm start is the velocity solve's slots' (``solve_at``'s)."""
     zero, half_dt, relax, inv_dt, half, one = consts[0], consts[1], consts[3], consts[6], consts[7], consts[8]
     n_col, n_p = partner.shape
-    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at, wpn, wpt = replay(
-        vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radius, inv_mn, inv_mt, tn, tt, impact, tau,
-        un0, w_valid, w_near, w_n, w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu,
-        mu_w, consts, sweeps, friction)
+    fv, iv, fo, io, wj, wi, v_end, n_end, log, log_at, wpn, wpt, impact = replay_at(
+        vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, beta0, w_valid, w_near, w_n, w_gap,
+        w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, geo, sweeps, friction)
     d_mu, d_muw = d_mu[0], d_muw[0]
     mv, mo, mw = fv.shape[0], fo.shape[0], wj.shape[0]
+    ends, rows, hit = slot_rows(fv, iv, fo, io, v_end, impact)
+    need = np.zeros(mv + mo, np.uint8)          # the velocity solve's slots, and the visited correction's
+    need[:mv] = 1
+    for e in range(log.shape[0]):
+        if log_at[e, 0] == 2:
+            need[mv + log_at[e, 1]] = 1
+    ds = slots_dot(ends, rows, hit, need, x, x_lo, v, omg0, radius, eps, beta0, geo[1], consts, d_x, d_lo, d_v, d_omg,
+                   d_r, d_im, d_eps, d_beta0)
     dtype = vel0.dtype
-    col_v, col_o = np.empty(mv, np.int32), np.empty(mo, np.int32)
+    col_v = np.empty(mv, np.int32)
     for c in range(n_col):
         col_v[v_end[c]:v_end[c + 1]] = c
-        col_o[n_end[c]:n_end[c + 1]] = c
 
     # the tangents of the state the sweeps start from: each listed slot's impulses and
     # correction, and the velocities after the warm start (``_loop._warm_start``, whose
@@ -94,10 +206,10 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
     for s in range(mv):
         c, i, p = col_v[s], iv[s, 0], iv[s, 1]
         r = fv[s]
-        p_n, p_t, nx, ny = pn0[c, i], pt0[c, i], r[NX], r[NY]
-        tpn[s], tpt[s] = d_pn[c, i], d_pt[c, i]
+        p_n, p_t, nx, ny = pn0[c, i], pt0[c, i] if friction else zero, r[NX], r[NY]
+        tpn[s], tpt[s] = d_pn[c, i], d_pt[c, i] if friction else zero
         ix, iy = impulse(p_n, p_t, nx, ny)
-        tix, tiy = _impulse_dot(p_n, p_t, nx, ny, tpn[s], tpt[s], d_n[c, i, 0], d_n[c, i, 1])
+        tix, tiy = _impulse_dot(p_n, p_t, nx, ny, tpn[s], tpt[s], ds[s, DNX], ds[s, DNY])
         t_vel[i, 0] += d_im[i] * ix + r[MI] * tix
         t_vel[i, 1] += d_im[i] * iy + r[MI] * tiy
         t_vel[p, 0] -= d_im[p] * ix + r[MP] * tix
@@ -114,9 +226,10 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             r = fv[s]
             nx, ny, imn, mn, mt = r[NX], r[NY], r[IMN], r[MN], r[MT]
             ri, rp, mi, mp = r[RI], r[RP], r[MI], r[MP]
-            dnx, dny, dimn = d_n[c, i, 0], d_n[c, i, 1], d_imn[c, i]
-            dmn, dmt = -dimn * mn * mn, -d_imt[c, i] * mt * mt
-            dtoi = -d_tau[c, i] if impact[c, i] != 0 else zero
+            h = ds[s]
+            dnx, dny, dimn = h[DNX], h[DNY], h[DIMN]
+            dmn, dmt = -dimn * mn * mn, -h[DIMT] * mt * mt
+            dtoi = -h[DTAU] if impact[c, i] != 0 else zero
             dvx, dvy, wi_, wp_, dsx, dsy, p_n, p_t, q_old = g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8]
             tdvx, tdvy = t_vel[i, 0] - t_vel[p, 0], t_vel[i, 1] - t_vel[p, 1]
             tpn_old, tpt_old, tq_old = tpn[s], tpt[s], tq[s]
@@ -124,7 +237,7 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             tun = tdvx * nx + tdvy * ny + dvx * dnx + dvy * dny
             big_a = p_n + (r[TN] - un) * mn
             pn_new = max(big_a, zero)
-            tpn_new = max_slope(big_a, zero, zero, half, one) * (tpn_old + (d_tn[c, i] - tun) * mn + (r[TN] - un) * dmn)
+            tpn_new = max_slope(big_a, zero, zero, half, one) * (tpn_old + (h[DTN] - tun) * mn + (r[TN] - un) * dmn)
             pt_new, tpt_new = p_t, tpt_old
             if friction:
                 ut = (dvx * -ny + dvy * nx) - (ri * wi_ + rp * wp_)
@@ -134,12 +247,12 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
                 big_b = p_t + (r[TT] - ut) * mt
                 m1 = max(big_b, -bound)
                 pt_new = min(m1, bound)
-                tpt_new = _clip_dot(tpt_old + (d_tt[c, i] - tut) * mt + (r[TT] - ut) * dmt,
+                tpt_new = _clip_dot(tpt_old + (h[DTT] - tut) * mt + (r[TT] - ut) * dmt,
                                     d_mu * pn_new + mu * tpn_new, big_b, m1, bound, zero, half, one)
             dpn, dpt = pn_new - p_n, pt_new - p_t
             tdpn, tdpt = tpn_new - tpn_old, tpt_new - tpt_old
             big_g = (r[GAP] + half_dt * (r[UN0] + un + imn * dpn)) + r[TOI] * imn * pn_new
-            tg = (d_gap[c, i] + half_dt * (d_un0[c, i] + tun + dimn * dpn + imn * tdpn)
+            tg = (h[DGAP] + half_dt * (h[DUN] + tun + dimn * dpn + imn * tdpn)
                   + dtoi * imn * pn_new + r[TOI] * (dimn * pn_new + imn * tpn_new))
             split = -(max(big_g, zero) + relax * min(big_g, zero)) * inv_dt
             tsplit = _split_dot(tg, big_g, relax, inv_dt, zero, half, one)
@@ -183,15 +296,15 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             tpn[s] = zero
             tq[s] = zero
         elif kind == 2:
-            c, i, p = col_o[s], io[s, 0], io[s, 1]
-            r = fo[s]
+            i, p = io[s, 0], io[s, 1]
+            r, h = fo[s], ds[mv + s]
             nx, ny, mn = r[0], r[1], r[4]
-            dnx, dny, dmn = d_n[c, i, 0], d_n[c, i, 1], -d_imn[c, i] * r[4] * r[4]
+            dnx, dny, dmn = h[DNX], h[DNY], -h[DIMN] * r[4] * r[4]
             dvx, dvy, dsx, dsy, q_old = g[0], g[1], g[2], g[3], g[4]
             un = dvx * nx + dvy * ny
             tun = (t_vel[i, 0] - t_vel[p, 0]) * nx + (t_vel[i, 1] - t_vel[p, 1]) * ny + dvx * dnx + dvy * dny
             big_g = r[2] + half_dt * (r[3] + un)
-            tg = d_gap[c, i] + half_dt * (d_un0[c, i] + tun)
+            tg = h[DGAP] + half_dt * (h[DUN] + tun)
             split = -(max(big_g, zero) + relax * min(big_g, zero)) * inv_dt
             tsplit = _split_dot(tg, big_g, relax, inv_dt, zero, half, one)
             sn = dsx * nx + dsy * ny
@@ -263,24 +376,21 @@ def tangent(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, valid, near, n, gap, radi
             twn[s], twt[s], tqw[s] = tpn_new, tpt_new, tq_new
 
     _finish_dot(fv, iv, col_v, v_end, wj, wi, impact, wpn, wpt, w_n, w_impact, w_tau, inv_m, half_dt, zero,
-                tpn, tpt, twn, twt, d_pt, d_wpt, d_n, d_tau, d_wn, d_wtau, d_im, t_pn, t_pt, t_wpn, t_wpt, t_shift,
-                friction)
+                tpn, tpt, twn, twt, d_wpt, ds, d_wn, d_wtau, d_im, t_pn, t_pt, t_wpn, t_wpt, t_shift, friction)
 
 
 @njit(cache=True, error_model="numpy")
 def _finish_dot(fv, iv, col_v, v_end, wj, wi, impact, wpn, wpt, w_n, w_impact, w_tau, inv_m, half_dt, zero,
-                tpn, tpt, twn, twt, d_pt, d_wpt, d_n, d_tau, d_wn, d_wtau, d_im, t_pn, t_pt, t_wpn, t_wpt, t_shift,
-                friction):
+                tpn, tpt, twn, twt, d_wpt, ds, d_wn, d_wtau, d_im, t_pn, t_pt, t_wpn, t_wpt, t_shift, friction):
     """``tangent``'s end (``_loop._finish``): the listed slots' impulse tangents into both
     of a pair's slots (the others' are zero: their impulses do not depend on the
     operands), and the tangent of the impacts' shift."""
     t_pn[:] = 0
+    t_pt[:] = 0
     t_wpn[:] = 0
     if friction:
-        t_pt[:] = 0
         t_wpt[:] = 0
-    else:                                      # the tangential impulses pass through untouched
-        t_pt[:] = d_pt
+    else:                                      # the walls' tangential impulses pass through untouched
         t_wpt[:] = d_wpt
     t_shift[:] = 0
     for s in range(fv.shape[0]):
@@ -290,9 +400,9 @@ def _finish_dot(fv, iv, col_v, v_end, wj, wi, impact, wpn, wpt, w_n, w_impact, w
             t_pt[c, i] = t_pt[c, p] = tpt[s]
         if impact[c, i] != 0:
             r = fv[s]
-            toi, dtoi = r[TOI], -d_tau[c, i]
+            toi, dtoi = r[TOI], -ds[s, DTAU]
             ix, iy = impulse(r[PN], r[PT], r[NX], r[NY])
-            tix, tiy = _impulse_dot(r[PN], r[PT], r[NX], r[NY], tpn[s], tpt[s], d_n[c, i, 0], d_n[c, i, 1])
+            tix, tiy = _impulse_dot(r[PN], r[PT], r[NX], r[NY], tpn[s], tpt[s], ds[s, DNX], ds[s, DNY])
             t_shift[i, 0] += (d_im[i] * toi + r[MI] * dtoi) * ix + r[MI] * toi * tix
             t_shift[i, 1] += (d_im[i] * toi + r[MI] * dtoi) * iy + r[MI] * toi * tiy
             t_shift[p, 0] -= (d_im[p] * toi + r[MP] * dtoi) * ix + r[MP] * toi * tix
@@ -314,8 +424,8 @@ def _finish_dot(fv, iv, col_v, v_end, wj, wi, impact, wpn, wpt, w_n, w_impact, w
 @njit(cache=True)
 def _member(args, rets, like, b, n_p, n_col, n_wall):
     """Member b of the batch."""
-    tangent(*state_at(args, b, like, n_p, n_col, n_wall), *operands(args, b, like, n_p, n_col, n_wall),
-            *floats_at(args, N_ARGS, b, like, n_p, n_col, n_wall), *results_at(rets, 0, b, like, n_p, n_col, n_wall))
+    tangent(*at_operands(args, b, like, n_p, n_col, n_wall), *at_floats(args, N_ARGS_AT, b, like, n_p, n_col, n_wall),
+            *results_at(rets, 0, b, like, n_p, n_col, n_wall))
 
 
 @njit(cache=True)

@@ -161,14 +161,20 @@ def falling_pile_8ms():
 
 
 def logged_updates(args, params, scene, sweeps):
-    """The loop's updates of one step (``_loop.replay``'s log) counted by kind: walls, pairs,
+    """The loop's updates of one step (``_loop.replay_at``'s log) counted by kind: walls, pairs,
     correction alone, waiting pairs' first visits; and the listed walls."""
-    _, _, pairs, walls, warm, (v_free, omega), _ = args
-    ops = _native._ffi_operands(*_native.kernel_operands(v_free, omega, pairs, walls, warm, params, scene.mass,
-                                                         scene.radius, scene.q, sweeps, 0.0, True, 0.2, DT))
+    _, _, _, w, warm, (v_free, omega), (partner, x, x_lo, v, warm_at) = args
+    dtype = np.asarray(v_free).dtype
+    inv_m, inv_i = _solver.inverse_masses(scene.mass, scene.radius, scene.q)
+    consts = [0.0, 0.5 * DT, DT, 0.2, 0.0, np.inf, 1 / DT, 0.5, 1.0]        # ``_loop.N_CONSTS``, relax 0.2, tol 0
+    ops = (v_free, omega, *warm_at, partner.astype(jnp.int32), x, jnp.zeros_like(x) if x_lo is None else x_lo, v,
+           scene.radius, params.eps, params.beta0, w.valid, w.near, w.n, w.gap, w.inv_mn, w.inv_mt, w.target_n,
+           w.target_t, w.impact, w.tau, w.un0, inv_m, inv_i, params.mu, params.mu_wall, consts,
+           [_step.resting_speed(scene, XLA), 1 + 1 / scene.q])
     ops = [np.asarray(a) for a in ops]
-    ops = [a.view(np.uint8) if a.dtype == np.bool_ else a for a in ops]
-    out = _loop.replay(*ops[:-1], int(ops[-1][0]), bool(ops[-1][1]))
+    ops = [a.view(np.uint8) if a.dtype == np.bool_ else a if a.dtype.kind == "i" else a.astype(dtype) for a in ops]
+    ops = [a[()] if a.ndim == 0 else a for a in ops]
+    out = _loop.replay_at(*ops, sweeps, True)
     return np.bincount(out[9][:, 0], minlength=4), len(out[4])
 
 
