@@ -422,9 +422,11 @@ def structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_ro
 
 N_ARGS, N_RETS = 4, 2
 """Operands: positions (N, 2) and radii (N,) in the run's precision, the skin (a scalar
-of it) and the sizes (max_neighbors, max_per_cell, max_colors, color_rounds, lattice) as
-int32; results: the partner table (max_colors, N) int32 and the overflow bits (int32),
-each with any leading batch axes of the positions."""
+of it) and the sizes (max_neighbors, max_per_cell, max_colors, color_rounds, lattice,
+wanted) as int32; results: the partner table (max_colors, N) int32 and the overflow bits
+(int32), each with any leading batch axes of the positions.  A member not ``wanted`` is not
+built (its results are empty slots and no bits): a batched rebuild's members that keep
+their lists (``_contacts.rebuild_if_needed``)."""
 
 
 @njit(cache=True)
@@ -449,17 +451,21 @@ def _run(args, rets):
     for a in range(d_x.size - 2):
         nb *= d_x[a]
     n = d_x[d_x.size - 2]
-    sizes = carray(pointer(buffer(args, 3)[0], I32), nb * 5)
+    sizes = carray(pointer(buffer(args, 3)[0], I32), nb * 6)
     bits = carray(pointer(buffer(rets, 1)[0], I32), nb)
     flat, r, skin = np.empty(2 * n), np.empty(n), np.empty(1)
     x = flat.reshape((n, 2))
     for b in range(nb):
+        k_nbr, k_cell, k_col = np.int64(sizes[6 * b]), np.int64(sizes[6 * b + 1]), np.int64(sizes[6 * b + 2])
+        rounds, lattice, wanted = np.int64(sizes[6 * b + 3]), sizes[6 * b + 4], sizes[6 * b + 5]
+        out = carray(pointer(buffer(rets, 0)[0] + 4 * b * k_col * n, I32), (k_col, n))
+        if wanted == 0:
+            out[:, :] = n
+            bits[b] = 0
+            continue
         _floats(args, 0, b * 2 * n, flat)
         _floats(args, 1, b * n, r)
         _floats(args, 2, b, skin)
-        k_nbr, k_cell, k_col = np.int64(sizes[5 * b]), np.int64(sizes[5 * b + 1]), np.int64(sizes[5 * b + 2])
-        rounds, lattice = np.int64(sizes[5 * b + 3]), sizes[5 * b + 4]
-        out = carray(pointer(buffer(rets, 0)[0] + 4 * b * k_col * n, I32), (k_col, n))
         bits[b] = structure(x, r, skin[0], k_nbr, k_cell, k_col, rounds, lattice != 0, out)
 
 

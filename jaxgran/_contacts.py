@@ -345,14 +345,17 @@ def _kempe(partner, target, tries=KEMPE_TRIES):
     return jax.lax.fori_loop(0, jnp.where(count <= tries, jnp.sum(holds, dtype=jnp.int32), 0), fix_particle, partner)
 
 
-def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring="greedy"):
+def _structure(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring="greedy",
+               wanted=True):
     """(partner (C, N), overflow bits) of a build at ``x``: integers only.  On a CPU
     backend by the compiled loop of ``_build`` (the same algorithm, about 6x faster on
-    the paper's pile), elsewhere by ``_structure_xla``."""
+    the paper's pile), which skips a batch's members that are not ``wanted`` (their
+    results are to be dropped), elsewhere by ``_structure_xla``."""
     if jax.default_backend() != "cpu":
         return _structure_xla(x, radius, skin, max_neighbors, max_per_cell, max_colors, color_rounds, colouring)
     from ._native import registered
-    sizes = jnp.array([max_neighbors, max_per_cell, max_colors, color_rounds, colouring == "lattice"], jnp.int32)
+    sizes = jnp.stack([jnp.int32(max_neighbors), jnp.int32(max_per_cell), jnp.int32(max_colors),
+                       jnp.int32(color_rounds), jnp.int32(colouring == "lattice"), jnp.asarray(wanted, jnp.int32)])
     out = (jax.ShapeDtypeStruct((max_colors, x.shape[0]), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
     call = jax.ffi.ffi_call(registered("build", x.dtype), out, vmap_method="broadcast_all")
     return tuple(call(x, jnp.asarray(radius, x.dtype), jnp.asarray(skin, x.dtype), sizes))
@@ -428,7 +431,8 @@ def relative_spread(d):
     """Largest squared displacement in ``d`` (N, 2) less the mean displacement: pair
     distances change only by relative motion (walls are analytic), by less than twice
     the root of this."""
-    d = d - jnp.mean(d, axis=0)
+    # the mean as a product: a batch's reduction of an axis of 1562 ran 30x slower per member
+    d = d - jnp.full((d.shape[0],), 1 / max(d.shape[0], 1), d.dtype) @ d
     return jnp.max(jnp.sum(d * d, axis=-1), initial=0.0)
 
 
@@ -460,9 +464,11 @@ def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
 
     def body(carry):
         # the barrier ties the build to the loop: XLA would otherwise hoist it (its input,
-        # xs, is loop-invariant) and, under vmap, run it every step whatever the predicate
+        # xs, is loop-invariant) and, under vmap, run it every step whatever the predicate;
+        # a batch's members that keep their lists (carry[0] False: their results are
+        # dropped) are not built
         xb, _ = jax.lax.optimization_barrier((xs, carry[1]))
-        partner, bits = _structure(xb, *args)
+        partner, bits = _structure(xb, *args, wanted=carry[0])
         return False, partner, bits | cache.overflow, xs, _warm_source(cache.partner, partner), True
 
     _, partner, bits, x_ref, src, rebuilt = jax.lax.while_loop(

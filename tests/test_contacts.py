@@ -154,6 +154,20 @@ def test_the_compiled_build_colours_the_papers_pile_as_the_vectorised_one_also_u
         assert int(loop[1][b]) == int(ref[1]) == 0
 
 
+def test_a_batched_build_skips_the_members_not_wanted_and_builds_the_others_as_alone():
+    # a batched rebuild runs its build when any member needs one: the others' results are
+    # dropped (``rebuild_if_needed``), so the compiled build does not make them
+    scene, _, state = falling_pile("b")
+    c = jg.init_contacts(scene, state, jg.Solver()).contacts
+    args = (scene.radius, c.skin, c.max_neighbors, c.max_per_cell, c.max_colors, c.color_rounds, c.colouring)
+    xs = jnp.stack([state.x, state.x])
+    partner, bits = jax.jit(jax.vmap(lambda x, w: _contacts._structure(x, *args, wanted=w)))(xs, jnp.array([True, False]))
+    alone = jax.jit(lambda x: _contacts._structure(x, *args))(state.x)
+    np.testing.assert_array_equal(np.asarray(partner[0]), np.asarray(alone[0]))
+    assert np.all(np.asarray(partner[1]) == scene.n) and int(bits[1]) == 0
+    assert int(np.sum(np.asarray(alone[0]) < scene.n)) > 4000       # the wanted one is a real table
+
+
 def test_too_small_buffers_raise_their_overflow_bits():
     x, r = packing()
     cache = build_jit(jnp.array(x), jnp.array(r), 0, 2e-4, 2, 1, 2, 8)
