@@ -456,8 +456,8 @@ def rebuild_if_needed(cache: ContactCache, x, radius, n_walls):
     others' lists).  The warm-start impulses move by a gather outside the loop,
     so reverse mode differentiates them and never the loop.
     """
-    xs = jax.lax.stop_gradient(x)
-    args = (radius, cache.skin, cache.max_neighbors, cache.max_per_cell, cache.max_colors, cache.color_rounds,
+    xs, rs = jax.lax.stop_gradient(x), jax.lax.stop_gradient(radius)      # integer results: no derivative
+    args = (rs, cache.skin, cache.max_neighbors, cache.max_per_cell, cache.max_colors, cache.color_rounds,
             cache.colouring)
     n_colors, n = cache.partner.shape
     keep = jnp.broadcast_to(jnp.arange(n_colors, dtype=jnp.int32)[:, None], (n_colors, n))

@@ -89,6 +89,35 @@ def assert_gradients_agree(g_numba, g_xla, scene, state, rel):
         np.testing.assert_allclose(a, b, rtol=0, atol=rel * scale + 1e-30, err_msg=f"argument {k}")
 
 
+def sized_step(kernel):
+    """A scalar of one step of the released pile as a function of the radii and masses."""
+    scene, params, state = released_pile()
+    solver = jg.Solver(dt=DT, sweeps=3, kernel=kernel, compact=1.0)
+    w = jnp.asarray(np.random.default_rng(3).normal(size=(2,) + state.v.shape), state.v.dtype)
+
+    def f(radius, mass):
+        new, _, _ = _step.advance(scene.replace(radius=radius, mass=mass), params, state, solver, True, ())
+        return jnp.sum(w[0] * new.v) + 1e4 * jnp.sum(w[1] * (new.x - state.x)) + 1e-3 * jnp.sum(w[1][:, 0] * new.omega)
+    return f
+
+
+@pytest.mark.slow       # forward mode: the tangent sweeps' handler compiles in about 65 s cold
+def test_the_loops_take_derivatives_in_radii_and_masses_as_the_vectorised_passes():
+    # the radii move every gap, time of impact and slip, the masses every W_n and W_t: the
+    # loops take those in closed form (``_tangents.slots_dot``, ``_adjoint.slots_back``), the
+    # vectorised passes by JAX's derivative of the slots
+    scene = released_pile()[0]
+    primal = (scene.radius, scene.mass)
+    rng = np.random.default_rng(4)
+    tangent = tuple(jnp.asarray(rng.normal(size=a.shape) * a, a.dtype) for a in primal)
+    by = {k: (jax.jit(jax.grad(sized_step(k), argnums=(0, 1)))(*primal),
+              jax.jit(lambda p, t, k=k: jax.jvp(sized_step(k), p, t)[1])(primal, tangent)) for k in ("numba", "xla")}
+    for a, b in zip(by["numba"][0], by["xla"][0], strict=True):
+        assert float(jnp.max(jnp.abs(b))) > 0
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-4 * float(jnp.max(jnp.abs(b))))
+    np.testing.assert_allclose(float(by["numba"][1]), float(by["xla"][1]), rtol=1e-4)
+
+
 def test_reverse_sweeps_equal_reverse_mode_through_the_vectorised_passes():
     args = primals(released_pile()[2])
     g_numba, g_xla = gradient("numba")(*args), gradient("xla")(*args)
