@@ -216,20 +216,20 @@ def _kernel_at_jvp(static, primals, tangents):
     operands: the derivative loops replay the step's loop from the positions
     (``_loop.replay_at``), so that they take its decisions exactly, with the listed
     slots' tangents in closed form (``_tangents.slots_dot``)."""
-    floats, walls, w_pn, w_pt, mu, mu_w, partner = primals
+    floats, walls, w_pn, w_pt, mu, mu_w, _ = primals
     dfl, dwalls, dw_pn, dw_pt, dmu, dmu_w = tangents[:6]
-    friction, q = static[2], static[6]
     ops = _at_operands(static, *primals)
     out = _call(_at_results(ops), *ops)
-    vel, omg, pn0, pt0, x, x_lo, v, radius, mass, eps, beta0 = floats
     zero = lambda t, like: jnp.zeros_like(like) if isinstance(t, SymbolicZero) else t
     dvel, domg, dpn0, dpt0, dx, dlo, dv, drad, dmass, deps, dbeta0 = (zero(t, f) for t, f in zip(dfl, floats))
+    mass, radius, q = floats[8], floats[7], static[6]
     dinv = jax.jvp(lambda m, r: inverse_masses(m, r, q), (mass, radius), (dmass, drad))[1]
     wall_zero = lambda t, like: zero(t, like) if jnp.issubdtype(like.dtype, jnp.inexact) else None
     dw = jax.tree_util.tree_map(wall_zero, dwalls, walls, is_leaf=lambda t: isinstance(t, SymbolicZero))
-    dk = (dvel, domg, dpn0, dpt0 if friction else jnp.zeros_like(pt0), zero(dw_pn, w_pn), zero(dw_pt, w_pt), dx, dlo,
-          dv, drad) + dinv + (deps, dbeta0, zero(dmu, mu), zero(dmu_w, mu_w), dw.n, dw.gap, dw.inv_mn, dw.inv_mt,
-                              dw.target_n, dw.target_t, dw.tau, dw.un0)
+    # in ``AT_FLOATS``' order (without friction the loops take no tangential warm start)
+    dk = (dvel, domg, dpn0, dpt0, zero(dw_pn, w_pn), zero(dw_pt, w_pt), dx, dlo, dv, drad) + dinv + (
+        deps, dbeta0, zero(dmu, mu), zero(dmu_w, mu_w), dw.n, dw.gap, dw.inv_mn, dw.inv_mt, dw.target_n, dw.target_t,
+        dw.tau, dw.un0)
     dk = tuple(jnp.broadcast_to(jnp.asarray(d, ops[k].dtype), ops[k].shape)
                for d, k in zip(dk, AT_FLOATS, strict=True))
     d = _tangent_p.bind(*ops, *dk, lead=0)

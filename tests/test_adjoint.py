@@ -129,7 +129,7 @@ def test_reverse_sweeps_equal_reverse_mode_through_the_vectorised_passes():
 
 def test_pairs_that_wait_without_a_warm_start_have_the_vectorised_gradient():
     # moving particles and no warm start: most listed pairs wait off the loop's lists
-    # (``_loop.solve``), their derivative only that of the warm start the update takes back
+    # (``_loop.solve_at``), their derivative only that of the warm start the update takes back
     scene, _, state = released_pile()
     args = list(primals(state))
     rng = np.random.default_rng(3)
