@@ -44,14 +44,12 @@ def _opposite(a, i, p, x, y):
 
 
 @njit(inline="always")
-def _impulse_back(p_n, p_t, nx, ny, bx, by, h, apn, apt, a_pt, c, i, s, friction):
+def _impulse_back(p_n, p_t, nx, ny, bx, by, h, apn, apt, s, friction):
     """From the cotangent (bx, by) of a pair's impulse P_n n + P_t t: those of P_n, P_t
-    (``apt``, or with no friction straight into the operand's ``a_pt``) and of n (``h``)."""
+    (none without friction: no tangential impulse is taken) and of n (``h``)."""
     apn[s] += bx * nx + by * ny
     if friction:
         apt[s] += -bx * ny + by * nx
-    else:
-        a_pt[c, i] += -bx * ny + by * nx
     h[_GX] += p_n * bx + p_t * by
     h[_GY] += p_n * by - p_t * bx
 
@@ -119,8 +117,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, 
             apn[s] = c_pn[c, i] + c_pn[c, p]
             if friction:
                 apt[s] = c_pt[c, i] + c_pt[c, p]
-    if not friction:                         # the tangential impulses pass through untouched
-        a_pt[:] = c_pt
+    if not friction:                         # the walls' tangential impulses pass through untouched
         a_wpt[:] = c_wpt
     for s in range(mw):
         j, i = wj[s], wi[s]
@@ -131,7 +128,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, 
     ga = np.zeros((mv, 16), dtype)
     go = np.zeros((mo, 5), dtype)            # nx, ny, gap, un0, 1/W_n
     amu = amuw = zero
-    _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, a_pt, wpn, wpt, w_n, w_impact, w_tau,
+    _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, wpn, wpt, w_n, w_impact, w_tau,
                 inv_m, half_dt, a_wpn, a_wpt, a_wn, a_wtau, a_im, friction)
 
     for e in range(log.shape[0] - 1, -1, -1):
@@ -373,8 +370,8 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, 
             a_wn[j, i, 1] += gy
             a_wimn[j, i] += gimn - gmn / (imn * imn)
 
-    _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, apt, ga, a_pt, w_n, inv_m, inv_i,
-               radius, a_wpn, a_wpt, a_wn, a_im, a_r, a_ii, friction)
+    _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, apt, ga, w_n, inv_m, inv_i,
+               radius, a_wpn, a_wpt, a_wn, a_im, a_r, a_ii, friction, zero)
 
     _into_slots(fv, iv, v_end, apn, apt, ga, a_pn, a_pt, a_r, a_im, a_ii, friction)
     ends, rows, hit = slot_rows(fv, iv, fo, io, v_end, impact)
@@ -385,7 +382,7 @@ def adjoint(vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, 
 
 
 @njit(cache=True, error_model="numpy")
-def _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, a_pt, wpn, wpt, w_n, w_impact, w_tau, inv_m,
+def _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, wpn, wpt, w_n, w_impact, w_tau, inv_m,
                 half_dt, a_wpn, a_wpt, a_wn, a_wtau, a_im, friction):
     """``adjoint``: the cotangents that the impacts' shift gives the impulses the sweeps leave."""
     n_col, mw = v_end.shape[0] - 1, wj.shape[0]
@@ -395,8 +392,7 @@ def _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, a_pt, wpn,
                 i, p = iv[s, 0], iv[s, 1]
                 r, h = fv[s], ga[s]
                 bx, by = r[MI] * c_shift[i, 0] - r[MP] * c_shift[p, 0], r[MI] * c_shift[i, 1] - r[MP] * c_shift[p, 1]
-                _impulse_back(r[PN], r[PT], r[NX], r[NY], r[TOI] * bx, r[TOI] * by, h, apn, apt, a_pt, c, i, s,
-                              friction)
+                _impulse_back(r[PN], r[PT], r[NX], r[NY], r[TOI] * bx, r[TOI] * by, h, apn, apt, s, friction)
                 ix, iy = impulse(r[PN], r[PT], r[NX], r[NY])
                 h[_GTOI] += bx * ix + by * iy
                 h[_GMI] += r[TOI] * (c_shift[i, 0] * ix + c_shift[i, 1] * iy)
@@ -414,17 +410,17 @@ def _shift_back(fv, iv, v_end, wj, wi, impact, c_shift, apn, apt, ga, a_pt, wpn,
 
 
 @njit(cache=True, error_model="numpy")
-def _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, apt, ga, a_pt, w_n, inv_m, inv_i,
-               radius, a_wpn, a_wpt, a_wn, a_im, a_r, a_ii, friction):
+def _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, apt, ga, w_n, inv_m, inv_i,
+               radius, a_wpn, a_wpt, a_wn, a_im, a_r, a_ii, friction, zero):
     """``adjoint``: the warm start's transpose, from the start velocities' cotangents."""
     n_col, mw = v_end.shape[0] - 1, wj.shape[0]
     for c in range(n_col):
         for s in range(v_end[c], v_end[c + 1]):
             i, p = iv[s, 0], iv[s, 1]
             r, h = fv[s], ga[s]
-            p_n, p_t = pn0[c, i], pt0[c, i] if friction else pn0[c, i] * 0
+            p_n, p_t = pn0[c, i], pt0[c, i] if friction else zero
             bx, by = r[MI] * a_vel[i, 0] - r[MP] * a_vel[p, 0], r[MI] * a_vel[i, 1] - r[MP] * a_vel[p, 1]
-            _impulse_back(p_n, p_t, r[NX], r[NY], bx, by, h, apn, apt, a_pt, c, i, s, friction)
+            _impulse_back(p_n, p_t, r[NX], r[NY], bx, by, h, apn, apt, s, friction)
             ix, iy = impulse(p_n, p_t, r[NX], r[NY])
             h[_GMI] += a_vel[i, 0] * ix + a_vel[i, 1] * iy
             h[_GMP] -= a_vel[p, 0] * ix + a_vel[p, 1] * iy
@@ -452,8 +448,6 @@ def _warm_back(fv, iv, v_end, wj, wi, pn0, pt0, wpn0, wpt0, a_vel, a_omg, apn, a
 def _into_slots(fv, iv, v_end, apn, apt, ga, a_pn, a_pt, a_r, a_im, a_ii, friction):
     """``adjoint``: the listed pairs' warm starts' cotangents (at the lower end, where the
     loop reads them; none without friction) and their ends' radii and inverse masses."""
-    if not friction:
-        a_pt[:] = 0
     for c in range(v_end.shape[0] - 1):
         for s in range(v_end[c], v_end[c + 1]):
             i, p = iv[s, 0], iv[s, 1]

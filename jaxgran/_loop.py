@@ -712,44 +712,33 @@ def sizes(args):
 
 
 @njit(cache=True)
-def _listed_at(args, rets, like, b, n_p, n_col, n_wall):
-    """Member b of a batch of ``solve_at`` calls (operands in ``_native._at_operands``'
-    order), listed: ``_solve_listed``'s operands."""
+def _member(args, rets, like, b, n_p, n_col, n_wall):
+    """Member b of the batch: its operands (``at_operands``) listed and swept as ``solve_at``
+    does, into its results."""
+    (vel0, omg0, pn0, pt0, wpn0, wpt0, partner, x, x_lo, v, radius, eps, beta0, w_valid, w_near, w_n, w_gap, w_inv_mn,
+     w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, inv_m, inv_i, mu, mu_w, consts, geo, sweeps,
+     friction) = at_operands(args, b, like, n_p, n_col, n_wall)
     cn, cw = n_col * n_p, n_wall * n_p
     pc, pw, pv = (n_col, n_p), (n_wall, n_p), (n_p, 2)
-    f = lambda k, size: member(args, k, b, size, like)
-    ints = member(args, 29, b, 2, I32)
-    vel, omg = member(rets, 0, b, 2 * n_p, like).reshape(pv), member(rets, 1, b, n_p, like)
-    vs, shift = member(rets, 2, b, 2 * n_p, like).reshape(pv), member(rets, 10, b, 2 * n_p, like).reshape(pv)
-    pn, pt = member(rets, 3, b, cn, like).reshape(pc), member(rets, 4, b, cn, like).reshape(pc)
-    wpn, wpt = member(rets, 5, b, cw, like).reshape(pw), member(rets, 6, b, cw, like).reshape(pw)
-    vel[:] = f(0, 2 * n_p).reshape(pv)
-    omg[:] = f(1, n_p)
-    wpn[:] = f(4, cw).reshape(pw)
-    wpt[:] = f(5, cw).reshape(pw)
+    r = lambda k, size: member(rets, k, b, size, like)
+    vel, omg, vs, shift = r(0, 2 * n_p).reshape(pv), r(1, n_p), r(2, 2 * n_p).reshape(pv), r(10, 2 * n_p).reshape(pv)
+    pn, pt, wpn, wpt = r(3, cn).reshape(pc), r(4, cn).reshape(pc), r(5, cw).reshape(pw), r(6, cw).reshape(pw)
+    vel[:] = vel0
+    omg[:] = omg0
+    wpn[:] = wpn0
+    wpt[:] = wpt0
     vs[:] = 0
     shift[:] = 0
     pn[:] = 0
     pt[:] = 0
-    w = [f(k, cw).reshape(pw) for k in (20, 21, 22, 23, 24, 26, 27)]
-    u = [member(args, k, b, cw, U8).reshape(pw) for k in (17, 18, 25)]
-    radius, inv_m, inv_i, consts, friction = f(10, n_p), f(11, n_p), f(12, n_p), f(28, N_CONSTS), ints[1] != 0
-    ops = (member(args, 6, b, cn, I32).reshape(pc), f(2, cn).reshape(pc), f(3, cn).reshape(pc),
-           f(7, 2 * n_p).reshape(pv), f(8, 2 * n_p).reshape(pv), f(9, 2 * n_p).reshape(pv), omg, radius, inv_m,
-           inv_i, f(13, 1)[0], f(14, 1)[0], u[1], consts, f(30, 2), friction, member(rets, 11, b, cn, U8).reshape(pc),
-           member(rets, 12, b, 1, like))
-    listing = _listing_at(*ops)
-    return ((vel, omg, vs, shift, pn, pt, wpn, wpt), listing,
-            (u[0], f(19, 2 * cw).reshape((n_wall, n_p, 2)), w[0], w[1], w[2], w[3], w[4], u[2], w[5], w[6]),
-            (radius, inv_m, inv_i, f(15, 1)[0], f(16, 1)[0], consts, ints[0], friction, member(rets, 7, b, 1, like),
-             member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32)))
-
-
-@njit(cache=True)
-def _member(args, rets, like, b, n_p, n_col, n_wall):
-    """Member b of the batch: listed from its positions, then swept."""
-    head, listing, walls, tail = _listed_at(args, rets, like, b, n_p, n_col, n_wall)
-    _solve_listed(*head, *listing, *walls, *tail, False)
+    # the listing and the sweeps called here rather than through ``solve_at``: numba compiled
+    # the handler 15-20 s slower that way
+    fv, iv, fo, io, v_end, n_end, wj, wi, touched = _listing_at(
+        partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, beta0, w_near, consts, geo, friction,
+        member(rets, 11, b, cn, U8).reshape(pc), r(12, 1))
+    _solve_listed(vel, omg, vs, shift, pn, pt, wpn, wpt, fv, iv, fo, io, v_end, n_end, wj, wi, touched, w_valid, w_n,
+                  w_gap, w_inv_mn, w_inv_mt, w_tn, w_tt, w_impact, w_tau, w_un0, radius, inv_m, inv_i, mu, mu_w, consts,
+                  sweeps, friction, r(7, 1), member(rets, 8, b, 1, I32), member(rets, 9, b, 1, I32), False)
 
 
 @njit(cache=True)

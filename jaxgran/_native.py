@@ -143,9 +143,9 @@ def gauss_seidel_at(vel, omg, partner, x, x_lo, v, walls, warm, params, mass, ra
     ``partner``: the cache's (C, N) pair slots, ``x_lo`` the low-order part of ``x``
     (or None), ``v`` the start velocities (``vel`` the free ones), ``warm`` the cache's
     pair impulses and the walls' warm start.  Returns (``Solution``, the pairs' impact
-    flags (C, N), the largest overlap of a candidate pair, m).  Derivatives: the loop's
-    tangent map from these slots, and the slots' own in closed form
-    (``_solver.pair_slots_jvp``)."""
+    flags (C, N), the largest overlap of a candidate pair, m).  Derivatives: the tangent
+    and reverse sweeps over the same listed pairs, with the slots' own in closed form
+    (``_tangents.slots_dot``, that of ``_solver.pair_slots_jvp``)."""
     dtype = vel.dtype
     static = (int(sweeps), float(tol), bool(friction), float(relax), float(dt), float(v_rest), float(q))
     x_lo = jnp.zeros_like(x) if x_lo is None else x_lo
@@ -179,7 +179,7 @@ mu, mu_wall, and the walls' n, gap, W_n, W_t, targets, tau and u_n0."""
 
 
 def _at_operands(static, floats, walls, w_pn, w_pt, mu, mu_w, partner):
-    """``gauss_seidel_at``'s call operands in ``_loop._listed_at``'s order (``N_ARGS_AT``)."""
+    """``gauss_seidel_at``'s call operands in ``_loop.at_operands``' order (``N_ARGS_AT``)."""
     vel, omg, pn0, pt0, x, x_lo, v, radius, mass, eps, beta0 = floats
     sweeps, tol, friction, relax, dt, v_rest, q = static
     dtype = vel.dtype
