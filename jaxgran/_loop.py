@@ -443,8 +443,8 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     # the updates a particle can take in a step may add to the sum: ``rsv``), and a change of i past ``next_at[i]``, the
     # least of those at i, wakes the slots past theirs (``rouse``), for good if they slept
     # less than a sweep (``restless``: no slot churns).  A pair of the velocity solve that
-    # waits (``_live``) is asleep from the start with no budget: any change of its
-    # particles wakes it.  A wall slot keeps its place in the listing (a particle's walls
+    # waits (``_live``) is asleep from the start, with a budget from its margins where most
+    # pairs wait (below), else none: any change of its particles wakes it.  A wall slot keeps its place in the listing (a particle's walls
     # are visited in order) and is skipped while its particle's velocities, against those
     # it fell asleep at (``ref_w``), stay within the budget.  Most of a falling pile's
     # correction candidates and walls sleep; the pairs of the velocity solve, once awake,
@@ -459,10 +459,36 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     slept_at = np.full(mv + mn, -2, np.int32)      # the sweep a slot fell asleep in
     restless = np.zeros(mv + mn, np.uint8)
     limit = np.empty((mv + mn, 2))
+    # Where most of the velocity solve's pairs wait (a flow), a waiting pair sleeps on the
+    # margins of its clips at the start velocities (the split velocity is zero):
+    # s_n = u_n - target_n and s_q = -split, a quarter of the lesser at each end; in a dense
+    # pile their neighbours' changes cross such margins within a sweep, and the budgets cost
+    # more than they save (docs/performance.md, session 23), so any change wakes them there
+    budgets = 2 * (mv - np.sum(n_live[0])) >= mv
     for s in range(mv + mn):
-        if asleep[s] != 0:
+        if asleep[s] == 0:
+            continue
+        if s >= mv or not budgets:      # woken by any change of its particles
             i, p = (iv[s, 0], iv[s, 1]) if s < mv else (io[s - mv, 0], io[s - mv, 1])
             limit[s, 0] = limit[s, 1] = next_at[i] = next_at[p] = 0.0
+            continue
+        i, p = iv[s, 0], iv[s, 1]
+        r = fv[s]
+        limit[s, 0] = limit[s, 1] = 0.0
+        dvx, dvy = vel[i, 0] - vel[p, 0], vel[i, 1] - vel[p, 1]
+        un = dvx * r[NX] + dvy * r[NY]
+        gap_end = r[GAP] + half_dt * (r[UN0] + un)          # > 0: it waits
+        s_n, s_q = un - r[TN], gap_end * inv_dt
+        if (s_n > fine * (abs(dvx) + abs(dvy) + abs(r[TN])) and
+                s_q > fine * (s_q + abs(r[GAP]) * inv_dt + half_dt * inv_dt * (abs(r[UN0]) + abs(un)))):
+            quarter = 0.25 * min(s_n, s_q)
+            b_i = quarter - rsv * w_v * (abs(vel[i, 0]) + abs(vel[i, 1]))
+            b_p = quarter - rsv * w_v * (abs(vel[p, 0]) + abs(vel[p, 1]))
+            if b_i > 0 and b_p > 0:
+                limit[s, 0] = b_i / (1 + rsv)
+                limit[s, 1] = b_p / (1 + rsv)
+        next_at[i] = min(next_at[i], limit[s, 0])
+        next_at[p] = min(next_at[p], limit[s, 1])
     asleep_w = np.zeros(mw, np.uint8)
     limit_w = np.zeros(mw)
     ref_w = np.empty((mw, 4), vel.dtype)

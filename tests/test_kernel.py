@@ -163,6 +163,12 @@ def falling_pile_8ms():
 def logged_updates(args, params, scene, sweeps):
     """The loop's updates of one step (``_loop.replay_at``'s log) counted by kind: walls, pairs,
     correction alone, waiting pairs' first visits; and the listed walls."""
+    out = replayed(args, params, scene, sweeps)
+    return np.bincount(out[9][:, 0], minlength=4), len(out[4])
+
+
+def replayed(args, params, scene, sweeps):
+    """``_loop.replay_at`` of one step from the operands ``prepared`` gives: the listing and the log."""
     _, _, _, w, warm, (v_free, omega), (partner, x, x_lo, v, warm_at) = args
     dtype = np.asarray(v_free).dtype
     inv_m, inv_i = _solver.inverse_masses(scene.mass, scene.radius, scene.q)
@@ -174,8 +180,7 @@ def logged_updates(args, params, scene, sweeps):
     ops = [np.asarray(a) for a in ops]
     ops = [a.view(np.uint8) if a.dtype == np.bool_ else a if a.dtype.kind == "i" else a.astype(dtype) for a in ops]
     ops = [a[()] if a.ndim == 0 else a for a in ops]
-    out = _loop.replay_at(*ops, sweeps, True)
-    return np.bincount(out[9][:, 0], minlength=4), len(out[4])
+    return _loop.replay_at(*ops, sweeps, True)
 
 
 def test_slots_whose_update_cannot_change_anything_sleep_and_change_no_result():
@@ -188,6 +193,15 @@ def test_slots_whose_update_cannot_change_anything_sleep_and_change_no_result():
     # walls and correction candidates that changed nothing are not visited again
     assert last[0] < n_walls / 4 and last[2] < first[2] / 2
     assert_the_loop_equals_the_passes(args, params, scene)
+
+
+def test_waiting_pairs_sleep_until_their_particles_changes_could_close_their_margins():
+    scene, params, state = falling_pile_8ms()
+    log_at = replayed(prepared(scene, params, state, XLA), params, scene, 20)[9]
+    # pairs of the velocity solve that wait at the start (kind 3) and were visited later (kind 1);
+    # woken by any change of their particles (the rule before), 8 of these 323 were
+    waiting, visited = set(log_at[log_at[:, 0] == 3, 1]), set(log_at[log_at[:, 0] == 1, 1])
+    assert len(waiting) > 200 and len(waiting & visited) <= len(waiting) // 100
 
 
 def test_numba_kernel_equals_the_vectorised_passes_8_ms_into_the_fall():
