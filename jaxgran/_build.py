@@ -150,6 +150,16 @@ def _candidates(x, radius, skin, max_per_cell, max_neighbors):
     return nbr, bits
 
 
+@njit(inline="always")
+def _sextuple(dx, dy):
+    """``_contacts._sextuple``: (cos 6 theta, sin 6 theta) of the direction (dx, dy)."""
+    r2 = dx * dx + dy * dy
+    if not r2 > 0:
+        return 1.0, 0.0
+    c2, s2 = (dx * dx - dy * dy) / r2, 2 * dx * dy / r2
+    return c2 * (c2 * c2 - 3 * s2 * s2), s2 * (3 * c2 * c2 - s2 * s2)
+
+
 @njit(cache=True)
 def _lattice_preference(x, nbr):
     """``_contacts._lattice_preference``: each edge's preferred colour bit (N, K), 0 for none."""
@@ -174,9 +184,9 @@ def _lattice_preference(x, nbr):
                 mid[i, k, 0], mid[i, k, 1] = 0.5 * (xs[a, 0] + xs[b, 0]), 0.5 * (xs[a, 1] + xs[b, 1])
                 count += 1
                 if i < j:           # both rows hold the edge: its sums' terms once, twice over
-                    theta = np.arctan2(d[i, k, 1], d[i, k, 0])
-                    psi_re += 2 * np.cos(6 * theta)
-                    psi_im += 2 * np.sin(6 * theta)
+                    c6, s6 = _sextuple(d[i, k, 0], d[i, k, 1])
+                    psi_re += 2 * c6
+                    psi_im += 2 * s6
     count = max(count, 1)
     psi_re, psi_im = psi_re / count, psi_im / count
     if not psi_re * psi_re + psi_im * psi_im > HEXATIC_MIN ** 2:
@@ -212,12 +222,14 @@ def _lattice_preference(x, nbr):
                 if i < nbr[i, k]:
                     sin_sum[e] += 2 * np.sin(4 * np.pi * s[i, k])
                     cos_sum[e] += 2 * np.cos(4 * np.pi * s[i, k])
+    phase = np.empty(3)
+    for e in range(3):
+        phase[e] = np.arctan2(sin_sum[e], cos_sum[e]) / (4 * np.pi)
     for i in range(n):
         for k in range(kk):
             if nbr[i, k] < n:
                 e = kdir[i, k]
-                phase = np.arctan2(sin_sum[e], cos_sum[e]) / (4 * np.pi)
-                parity = int(np.floor(s[i, k] - phase + 0.25)) % 2
+                parity = int(np.floor(s[i, k] - phase[e] + 0.25)) % 2
                 pref[i, k] = np.uint32(1) << np.uint32(e + 3 * parity)
     return pref
 

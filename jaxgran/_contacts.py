@@ -158,6 +158,16 @@ HEXATIC_MIN = 0.5
 """|psi_6| of the candidate edges above which the colouring prefers lattice colours."""
 
 
+def _sextuple(dx, dy):
+    """(cos 6 theta, sin 6 theta) of the direction (dx, dy) by the double- and triple-angle
+    formulas (no trigonometric function: a build's largest cost before); (1, 0) for (0, 0)."""
+    r2 = dx * dx + dy * dy
+    ok = r2 > 0
+    safe = jnp.where(ok, r2, 1)
+    c2, s2 = jnp.where(ok, (dx * dx - dy * dy) / safe, 1), jnp.where(ok, 2 * dx * dy / safe, 0)
+    return c2 * (c2 * c2 - 3 * s2 * s2), s2 * (3 * c2 * c2 - s2 * s2)
+
+
 def _lattice_preference(x, nbr):
     """Each edge's preferred colour, as a uint32 bit (N, K): k + 3 p for lattice
     direction k and parity p; 0 (no preference) unless the candidate graph is a
@@ -189,10 +199,10 @@ def _lattice_preference(x, nbr):
     x = x - jnp.min(x, axis=0)
     d = x[b] - x[a]
     mid = 0.5 * (x[a] + x[b])
-    theta = jnp.arctan2(d[..., 1], d[..., 0])
+    cos6, sin6 = _sextuple(d[..., 0], d[..., 1])
     count = jnp.maximum(jnp.sum(valid, dtype=x.dtype), 1)
-    psi_re = jnp.sum(jnp.where(valid, jnp.cos(6 * theta), 0)) / count
-    psi_im = jnp.sum(jnp.where(valid, jnp.sin(6 * theta), 0)) / count
+    psi_re = jnp.sum(jnp.where(valid, cos6, 0)) / count
+    psi_im = jnp.sum(jnp.where(valid, sin6, 0)) / count
     hexagonal = psi_re * psi_re + psi_im * psi_im > HEXATIC_MIN ** 2
 
     def bits(_):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran import _contacts
+from jaxgran import _build, _contacts
 from jaxgran._contacts import allocate, build
 from jaxgran.scenes import falling_pile
 
@@ -253,3 +253,15 @@ def test_a_vmapped_rebuild_check_builds_only_inside_its_loop():
     moved = states.replace(x=states.x.at[1, 0].add(jnp.array([0.6 * states.contacts.skin, 0.0])))
     _, rebuilt = compiled(moved)
     np.testing.assert_array_equal(np.asarray(rebuilt), [False, True])
+
+
+def test_the_builds_sixfold_angle_is_cos_and_sin_of_six_times_the_direction():
+    # the hexatic order's terms without trigonometric functions, in either build
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(1000, 2)) * rng.uniform(1e-6, 1e-2, size=(1000, 1))
+    theta = np.arctan2(d[:, 1], d[:, 0])
+    for c6, s6 in (_contacts._sextuple(jnp.asarray(d[:, 0]), jnp.asarray(d[:, 1])),
+                   np.array([_build._sextuple(a, b) for a, b in d]).T):
+        np.testing.assert_allclose(np.asarray(c6), np.cos(6 * theta), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(s6), np.sin(6 * theta), atol=1e-5)
+    assert _build._sextuple(0.0, 0.0) == (1.0, 0.0)
