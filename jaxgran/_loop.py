@@ -444,8 +444,9 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     # least of those at i, wakes the slots past theirs (``rouse``), for good if they slept
     # less than a sweep (``restless``: no slot churns).  A pair of the velocity solve that
     # waits (``_live``) is asleep from the start, with a budget from its margins where most
-    # pairs wait (below), else none: any change of its particles wakes it.  A wall slot keeps its place in the listing (a particle's walls
-    # are visited in order) and is skipped while its particle's velocities, against those
+    # pairs wait (below), else none: any change of its particles wakes it.  A wall slot
+    # keeps its place in the listing (a particle's walls are visited in order) and is
+    # skipped while its particle's velocities, against those
     # it fell asleep at (``ref_w``), stay within the budget.  Most of a falling pile's
     # correction candidates and walls sleep; the pairs of the velocity solve, once awake,
     # are mostly the contacts at work (docs/performance.md, session 20).
