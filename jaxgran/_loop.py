@@ -70,6 +70,14 @@ def max_slope(a, b, zero, half, one):
 
 
 @njit(inline="always")
+def _end_budget(share, vx, vy, sx, sy, rsv, w_v):
+    """A sleeping slot's budget at one end (``_sweeps``): its ``share`` of the margins less
+    the round-off the step's updates of that particle may add to its sum of changes (``rsv``
+    of its velocity (vx, vy), weighted ``w_v``, and split velocity (sx, sy))."""
+    return share - rsv * (w_v * (abs(vx) + abs(vy)) + abs(sx) + abs(sy))
+
+
+@njit(inline="always")
 def _push(a, i, p, mi, mp, ix, iy):
     """A pair's impulse (ix, iy) into rows i (times mi) and p (times -mp) of ``a``."""
     a[i, 0] = a[i, 0] + mi * ix
@@ -446,8 +454,8 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     # waits (``_live``) is asleep from the start, with a budget from its margins where most
     # pairs wait (below), else none: any change of its particles wakes it.  A wall slot
     # keeps its place in the listing (a particle's walls are visited in order) and is
-    # skipped while its particle's velocities, against those
-    # it fell asleep at (``ref_w``), stay within the budget.  Most of a falling pile's
+    # skipped while its particle's velocities, against those it fell asleep at (``ref_w``),
+    # stay within the budget.  Most of a falling pile's
     # correction candidates and walls sleep; the pairs of the velocity solve, once awake,
     # are mostly the contacts at work (docs/performance.md, session 20).
     ulp = np.finfo(vel.dtype).eps
@@ -483,8 +491,8 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
         if (s_n > fine * (abs(dvx) + abs(dvy) + abs(r[TN])) and
                 s_q > fine * (s_q + abs(r[GAP]) * inv_dt + half_dt * inv_dt * (abs(r[UN0]) + abs(un)))):
             quarter = 0.25 * min(s_n, s_q)
-            b_i = quarter - rsv * w_v * (abs(vel[i, 0]) + abs(vel[i, 1]))
-            b_p = quarter - rsv * w_v * (abs(vel[p, 0]) + abs(vel[p, 1]))
+            b_i = _end_budget(quarter, vel[i, 0], vel[i, 1], zero, zero, rsv, w_v)
+            b_p = _end_budget(quarter, vel[p, 0], vel[p, 1], zero, zero, rsv, w_v)
             if b_i > 0 and b_p > 0:
                 limit[s, 0] = b_i / (1 + rsv)
                 limit[s, 1] = b_p / (1 + rsv)
@@ -680,8 +688,8 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
                     if s_q > fine * (abs(dsx) + abs(dsy) + abs(split) + abs(r[2]) * inv_dt
                                      + half_dt * inv_dt * (abs(r[3]) + abs(un))):
                         half = 0.25 * s_q
-                        b_i = (half - rsv * (w_v * (abs(vel[i, 0]) + abs(vel[i, 1])) + abs(vs[i, 0]) + abs(vs[i, 1])))
-                        b_p = (half - rsv * (w_v * (abs(vel[p, 0]) + abs(vel[p, 1])) + abs(vs[p, 0]) + abs(vs[p, 1])))
+                        b_i = _end_budget(half, vel[i, 0], vel[i, 1], vs[i, 0], vs[i, 1], rsv, w_v)
+                        b_p = _end_budget(half, vel[p, 0], vel[p, 1], vs[p, 0], vs[p, 1], rsv, w_v)
                         if b_i > 0 and b_p > 0:
                             asleep[z] = 1
                             slept_at[z] = k
