@@ -184,24 +184,23 @@ def _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, b
             # an approach faster than v_rest is an impact if it closes the gap within the
             # step: at once if it is closed, else at the time of impact tau, the root of
             # (c, b, a) as ``_solver._root`` takes it; the normal is then the one at tau
-            impact, tau, nx, ny = False, zero, ux, uy
-            if un_lin < -v_rest:
-                if gap > zero:
-                    reach = ra + rb
-                    cq, bq, aq = d2 - reach * reach, two * (dx * vx + dy * vy), vx * vx + vy * vy
-                    disc = bq * bq - four * aq * cq
-                    qr = half * ((np.sqrt(disc) if disc > zero else zero) - bq)
-                    if disc >= zero and bq < zero and cq < qr and qr * qr > zero and cq / qr <= dt:
-                        impact, tau = True, cq / qr
-                        cx, cy = dx + vx * tau, dy + vy * tau
-                        dc2 = cx * cx + cy * cy
-                        if dc2 > zero:
-                            inv = one / np.sqrt(dc2)
-                            nx, ny = cx * inv, cy * inv
-                        else:
-                            nx, ny = zero, one
-                else:
-                    impact = True
+            # branch-free: whether a pair approaches is data the predictor cannot learn
+            # (a mispredicted branch cost a third of the listing in a run)
+            approach = un_lin < -v_rest
+            closed = gap <= zero
+            reach = ra + rb
+            cq, bq, aq = d2 - reach * reach, two * (dx * vx + dy * vy), vx * vx + vy * vy
+            disc = bq * bq - four * aq * cq
+            qr = half * (np.sqrt(max(disc, zero)) - bq)
+            tq = cq / qr
+            hit = approach & (not closed) & (disc >= zero) & (bq < zero) & (cq < qr) & (qr * qr > zero) & (tq <= dt)
+            impact = hit | (approach & closed)
+            tau = tq if hit else zero
+            cx, cy = dx + vx * tau, dy + vy * tau
+            dc2 = cx * cx + cy * cy
+            inv_c = one / np.sqrt(dc2)
+            nx = (cx * inv_c if dc2 > zero else zero) if hit else ux
+            ny = (cy * inv_c if dc2 > zero else one) if hit else uy
             valid = impact or abs(un_lin) <= v_rest
             imn = inv_m[i] + inv_m[p]
             imt = w_t * imn
@@ -211,8 +210,7 @@ def _listing_at(partner, pn0, pt0, x, x_lo, v, omg, radius, inv_m, inv_i, eps, b
             tt = -beta0 * ut
             worst = max(worst, -gap)
             touched[i] = touched[p] = 1
-            if impact:
-                out_impact[c, i] = out_impact[c, p] = 1
+            out_impact[c, i] = out_impact[c, p] = impact
             if valid:
                 iv[mv, 0], iv[mv, 1] = i, p
                 r = fv[mv]
@@ -446,7 +444,7 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     # by at most ``c_split`` |du_n|); a margin not resolved above the round-off of its
     # terms (``fine``) keeps the slot awake.  A correction candidate leaves its colour's
     # live list: ``moved[i]`` bounds particle i's motion from above (its changes' |dv|_1,
-    # weighted ``w_v``, plus |dv_split|_1, summed while i has sleeping slots), each sleeping
+    # weighted ``w_v``, plus |dv_split|_1, summed over the step), each sleeping
     # slot has a ``limit`` on it at each end (its share of the budget, less the round-off
     # the updates a particle can take in a step may add to the sum: ``rsv``), and a change of i past ``next_at[i]``, the
     # least of those at i, wakes the slots past theirs (``rouse``), for good if they slept
@@ -559,10 +557,9 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
             vel[i, 1] = vel[i, 1] + inv_m[i] * iy
             asleep_w[s] = 0
             if ix != zero or iy != zero or dq != zero:
-                if next_at[i] < np.inf:        # only a particle with sleeping slots keeps count
-                    moved[i] += w_v * (abs(inv_m[i] * ix) + abs(inv_m[i] * iy)) + abs(dq * nx) + abs(dq * ny)
-                    if moved[i] > next_at[i]:
-                        next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                moved[i] += w_v * (abs(inv_m[i] * ix) + abs(inv_m[i] * iy)) + abs(dq * nx) + abs(dq * ny)
+                if moved[i] > next_at[i]:
+                    next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
             elif strict and trial_q < zero and p_n == zero and p_t == zero and q_old == zero:
                 s_n = inf if w_valid[j, i] == 0 else un - w_tn[j, i]      # an absent wall keeps P = 0
                 s_q = vsn - split
@@ -632,15 +629,14 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
                 vel[i, 1] = vel[i, 1] + r[MI] * iy
                 vel[p, 0] = vel[p, 0] + r[MP] * -ix
                 vel[p, 1] = vel[p, 1] + r[MP] * -iy
-                if ix != zero or iy != zero or dq != zero:
-                    if next_at[i] < np.inf:        # only a particle with sleeping slots keeps count
-                        moved[i] += w_v * (abs(r[MI] * ix) + abs(r[MI] * iy)) + abs(dqi * nx) + abs(dqi * ny)
-                        if moved[i] > next_at[i]:
-                            next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
-                    if next_at[p] < np.inf:
-                        moved[p] += w_v * (abs(r[MP] * ix) + abs(r[MP] * iy)) + abs(dqp * nx) + abs(dqp * ny)
-                        if moved[p] > next_at[p]:
-                            next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                # every particle keeps count (a branch on whether it has sleeping slots
+                # mispredicts); an update that changes nothing adds zero
+                moved[i] += w_v * (abs(r[MI] * ix) + abs(r[MI] * iy)) + abs(dqi * nx) + abs(dqi * ny)
+                if moved[i] > next_at[i]:
+                    next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                moved[p] += w_v * (abs(r[MP] * ix) + abs(r[MP] * iy)) + abs(dqp * nx) + abs(dqp * ny)
+                if moved[p] > next_at[p]:
+                    next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
                 r[PN] = pn_new
                 res = max(res, rs)
             # candidates of the overlap correction alone: no impulse of the velocity
@@ -675,14 +671,12 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
                     vs[i, 1] = vs[i, 1] + dqi * ny
                     vs[p, 0] = vs[p, 0] + dqp * -nx
                     vs[p, 1] = vs[p, 1] + dqp * -ny
-                    if next_at[i] < np.inf:
-                        moved[i] += abs(dqi * nx) + abs(dqi * ny)
-                        if moved[i] > next_at[i]:
-                            next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
-                    if next_at[p] < np.inf:
-                        moved[p] += abs(dqp * nx) + abs(dqp * ny)
-                        if moved[p] > next_at[p]:
-                            next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                    moved[i] += abs(dqi * nx) + abs(dqi * ny)
+                    if moved[i] > next_at[i]:
+                        next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                    moved[p] += abs(dqp * nx) + abs(dqp * ny)
+                    if moved[p] > next_at[p]:
+                        next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
                 elif q_old == zero and trial_q < zero and restless[z] == 0:     # no velocity impulse: no margin on u_n
                     s_q = vsn - split
                     if s_q > fine * (abs(dsx) + abs(dsy) + abs(split) + abs(r[2]) * inv_dt
