@@ -444,7 +444,7 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     # by at most ``c_split`` |du_n|); a margin not resolved above the round-off of its
     # terms (``fine``) keeps the slot awake.  A correction candidate leaves its colour's
     # live list: ``moved[i]`` bounds particle i's motion from above (its changes' |dv|_1,
-    # weighted ``w_v``, plus |dv_split|_1, summed over the step), each sleeping
+    # weighted ``w_v``, plus |dv_split|_1, summed while i has sleeping slots, or for every particle in a flow), each sleeping
     # slot has a ``limit`` on it at each end (its share of the budget, less the round-off
     # the updates a particle can take in a step may add to the sum: ``rsv``), and a change of i past ``next_at[i]``, the
     # least of those at i, wakes the slots past theirs (``rouse``), for good if they slept
@@ -472,6 +472,10 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     # pile their neighbours' changes cross such margins within a sweep, and the budgets cost
     # more than they save (docs/performance.md, session 23), so any change wakes them there
     budgets = 2 * (mv - np.sum(n_live[0])) >= mv
+    # in a flow every particle keeps its motion count: whether it has sleeping slots is a
+    # branch the predictor cannot learn there (an update that changes nothing adds zero);
+    # in a dense pile it learns it, and the test saves the sums (docs/performance.md, session 24)
+    every_count = budgets
     for s in range(mv + mn):
         if asleep[s] == 0:
             continue
@@ -557,9 +561,10 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
             vel[i, 1] = vel[i, 1] + inv_m[i] * iy
             asleep_w[s] = 0
             if ix != zero or iy != zero or dq != zero:
-                moved[i] += w_v * (abs(inv_m[i] * ix) + abs(inv_m[i] * iy)) + abs(dq * nx) + abs(dq * ny)
-                if moved[i] > next_at[i]:
-                    next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                if every_count or next_at[i] < np.inf:
+                    moved[i] += w_v * (abs(inv_m[i] * ix) + abs(inv_m[i] * iy)) + abs(dq * nx) + abs(dq * ny)
+                    if moved[i] > next_at[i]:
+                        next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
             elif strict and trial_q < zero and p_n == zero and p_t == zero and q_old == zero:
                 s_n = inf if w_valid[j, i] == 0 else un - w_tn[j, i]      # an absent wall keeps P = 0
                 s_q = vsn - split
@@ -629,14 +634,14 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
                 vel[i, 1] = vel[i, 1] + r[MI] * iy
                 vel[p, 0] = vel[p, 0] + r[MP] * -ix
                 vel[p, 1] = vel[p, 1] + r[MP] * -iy
-                # every particle keeps count (a branch on whether it has sleeping slots
-                # mispredicts); an update that changes nothing adds zero
-                moved[i] += w_v * (abs(r[MI] * ix) + abs(r[MI] * iy)) + abs(dqi * nx) + abs(dqi * ny)
-                if moved[i] > next_at[i]:
-                    next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
-                moved[p] += w_v * (abs(r[MP] * ix) + abs(r[MP] * iy)) + abs(dqp * nx) + abs(dqp * ny)
-                if moved[p] > next_at[p]:
-                    next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                if every_count or next_at[i] < np.inf:
+                    moved[i] += w_v * (abs(r[MI] * ix) + abs(r[MI] * iy)) + abs(dqi * nx) + abs(dqi * ny)
+                    if moved[i] > next_at[i]:
+                        next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                if every_count or next_at[p] < np.inf:
+                    moved[p] += w_v * (abs(r[MP] * ix) + abs(r[MP] * iy)) + abs(dqp * nx) + abs(dqp * ny)
+                    if moved[p] > next_at[p]:
+                        next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
                 r[PN] = pn_new
                 res = max(res, rs)
             # candidates of the overlap correction alone: no impulse of the velocity
@@ -671,12 +676,14 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
                     vs[i, 1] = vs[i, 1] + dqi * ny
                     vs[p, 0] = vs[p, 0] + dqp * -nx
                     vs[p, 1] = vs[p, 1] + dqp * -ny
-                    moved[i] += abs(dqi * nx) + abs(dqi * ny)
-                    if moved[i] > next_at[i]:
-                        next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
-                    moved[p] += abs(dqp * nx) + abs(dqp * ny)
-                    if moved[p] > next_at[p]:
-                        next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                    if every_count or next_at[i] < np.inf:
+                        moved[i] += abs(dqi * nx) + abs(dqi * ny)
+                        if moved[i] > next_at[i]:
+                            next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
+                    if every_count or next_at[p] < np.inf:
+                        moved[p] += abs(dqp * nx) + abs(dqp * ny)
+                        if moved[p] > next_at[p]:
+                            next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
                 elif q_old == zero and trial_q < zero and restless[z] == 0:     # no velocity impulse: no margin on u_n
                     s_q = vsn - split
                     if s_q > fine * (abs(dsx) + abs(dsy) + abs(split) + abs(r[2]) * inv_dt
