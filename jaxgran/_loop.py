@@ -444,9 +444,10 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     # by at most ``c_split`` |du_n|); a margin not resolved above the round-off of its
     # terms (``fine``) keeps the slot awake.  A correction candidate leaves its colour's
     # live list: ``moved[i]`` bounds particle i's motion from above (its changes' |dv|_1,
-    # weighted ``w_v``, plus |dv_split|_1, summed while i has sleeping slots, or for every particle in a flow), each sleeping
-    # slot has a ``limit`` on it at each end (its share of the budget, less the round-off
-    # the updates a particle can take in a step may add to the sum: ``rsv``), and a change of i past ``next_at[i]``, the
+    # weighted ``w_v``, plus |dv_split|_1, summed while i has sleeping slots, or for every
+    # particle in a flow: ``every_count``), each sleeping slot has a ``limit`` on it at each
+    # end (its share of the budget, less the round-off the updates a particle can take in a
+    # step may add to the sum: ``rsv``), and a change of i past ``next_at[i]``, the
     # least of those at i, wakes the slots past theirs (``rouse``), for good if they slept
     # less than a sweep (``restless``: no slot churns).  A pair of the velocity solve that
     # waits (``_live``) is asleep from the start, with a budget from its margins where most
