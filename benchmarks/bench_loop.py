@@ -108,7 +108,7 @@ def main():
     print("|---|---|---|---|---|---|")
     for name, seq in cases:
         pairs = [stages(ops) for ops in seq]
-        n_cand = np.mean([len(p[0]()[0]) + len(p[0]()[2]) for p in pairs])
+        n_cand = np.mean([len(rows[0]) + len(rows[2]) for rows in (p[0]() for p in pairs)])
         lt, lr = timed([p[0] for p in pairs], args.rounds)
         st, sr = timed([p[1] for p in pairs], args.rounds)
         print(f"| {name} | {n_cand:.0f} | {lt:.0f} | {lr:.0f} | {st:.0f} | {sr:.0f} |")

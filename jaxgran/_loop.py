@@ -445,7 +445,7 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     # terms (``fine``) keeps the slot awake.  A correction candidate leaves its colour's
     # live list: ``moved[i]`` bounds particle i's motion from above (its changes' |dv|_1,
     # weighted ``w_v``, plus |dv_split|_1, summed while i has sleeping slots, or for every
-    # particle in a flow: ``every_count``), each sleeping slot has a ``limit`` on it at each
+    # particle in a ``flow``), each sleeping slot has a ``limit`` on it at each
     # end (its share of the budget, less the round-off the updates a particle can take in a
     # step may add to the sum: ``rsv``), and a change of i past ``next_at[i]``, the
     # least of those at i, wakes the slots past theirs (``rouse``), for good if they slept
@@ -467,20 +467,19 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
     slept_at = np.full(mv + mn, -2, np.int32)      # the sweep a slot fell asleep in
     restless = np.zeros(mv + mn, np.uint8)
     limit = np.empty((mv + mn, 2))
-    # Where most of the velocity solve's pairs wait (a flow), a waiting pair sleeps on the
+    # A flow: most of the velocity solve's pairs wait.  There a waiting pair sleeps on the
     # margins of its clips at the start velocities (the split velocity is zero):
     # s_n = u_n - target_n and s_q = -split, a quarter of the lesser at each end; in a dense
     # pile their neighbours' changes cross such margins within a sweep, and the budgets cost
-    # more than they save (docs/performance.md, session 23), so any change wakes them there
-    budgets = 2 * (mv - np.sum(n_live[0])) >= mv
-    # in a flow every particle keeps its motion count: whether it has sleeping slots is a
-    # branch the predictor cannot learn there (an update that changes nothing adds zero);
-    # in a dense pile it learns it, and the test saves the sums (docs/performance.md, session 24)
-    every_count = budgets
+    # more than they save (docs/performance.md, session 23), so any change wakes them there.
+    # And in a flow every particle keeps its motion count: whether it has sleeping slots is
+    # a branch the predictor cannot learn there (an update that changes nothing adds zero);
+    # in a dense pile it learns it, and the test saves the sums (session 24)
+    flow = 2 * (mv - np.sum(n_live[0])) >= mv
     for s in range(mv + mn):
         if asleep[s] == 0:
             continue
-        if s >= mv or not budgets:      # woken by any change of its particles
+        if s >= mv or not flow:      # woken by any change of its particles
             i, p = (iv[s, 0], iv[s, 1]) if s < mv else (io[s - mv, 0], io[s - mv, 1])
             limit[s, 0] = limit[s, 1] = next_at[i] = next_at[p] = 0.0
             continue
@@ -562,7 +561,7 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
             vel[i, 1] = vel[i, 1] + inv_m[i] * iy
             asleep_w[s] = 0
             if ix != zero or iy != zero or dq != zero:
-                if every_count or next_at[i] < np.inf:
+                if flow or next_at[i] < np.inf:
                     moved[i] += w_v * (abs(inv_m[i] * ix) + abs(inv_m[i] * iy)) + abs(dq * nx) + abs(dq * ny)
                     if moved[i] > next_at[i]:
                         next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
@@ -635,11 +634,11 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
                 vel[i, 1] = vel[i, 1] + r[MI] * iy
                 vel[p, 0] = vel[p, 0] + r[MP] * -ix
                 vel[p, 1] = vel[p, 1] + r[MP] * -iy
-                if every_count or next_at[i] < np.inf:
+                if flow or next_at[i] < np.inf:
                     moved[i] += w_v * (abs(r[MI] * ix) + abs(r[MI] * iy)) + abs(dqi * nx) + abs(dqi * ny)
                     if moved[i] > next_at[i]:
                         next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
-                if every_count or next_at[p] < np.inf:
+                if flow or next_at[p] < np.inf:
                     moved[p] += w_v * (abs(r[MP] * ix) + abs(r[MP] * iy)) + abs(dqp * nx) + abs(dqp * ny)
                     if moved[p] > next_at[p]:
                         next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
@@ -677,11 +676,11 @@ def _sweeps(vel, omg, vs, wpn, wpt, fv, iv, fo, io, wj, wi, v_end, n_end, asleep
                     vs[i, 1] = vs[i, 1] + dqi * ny
                     vs[p, 0] = vs[p, 0] + dqp * -nx
                     vs[p, 1] = vs[p, 1] + dqp * -ny
-                    if every_count or next_at[i] < np.inf:
+                    if flow or next_at[i] < np.inf:
                         moved[i] += abs(dqi * nx) + abs(dqi * ny)
                         if moved[i] > next_at[i]:
                             next_at[i] = rouse(i, moved[i], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
-                    if every_count or next_at[p] < np.inf:
+                    if flow or next_at[p] < np.inf:
                         moved[p] += abs(dqp * nx) + abs(dqp * ny)
                         if moved[p] > next_at[p]:
                             next_at[p] = rouse(p, moved[p], k, asleep, slept_at, restless, order, n_live, start, slot_of, iv, io, limit, mv)
